@@ -1,0 +1,318 @@
+"""Automatic kinematic and dynamic synthesis (Giusti & Althoff 2015, Sec. III-A/B).
+
+From an :class:`~modrobot_ros.assembly.Assembly` of module records this module
+computes the extended Denavit–Hartenberg table (a, α, p, n, γ) of every link,
+eqs. (2)–(4), and the rigid-body data of every link (mass, centre of mass,
+inertia, Sec. III-B), with the corrections of ``giusti-althoff-notes.md``:
+
+1. **Index shift / virtual base.** Connection ``i`` joins module ``i-1`` and
+   module ``i`` and its transform carries the joint of module ``i-1``. A
+   virtual module 0 (zero distal part, no joint, φ₀ = 0) closes connection 1,
+   so link 1 is fixed to the base.
+2. **Virtual end.** A virtual module N+1 (zero proximal part, "joint axis"
+   z_out) closes connection N+1, so the last joint and distal part get link
+   N+1. The flange is frame N+1 followed by R_z(-φ_{N+1}).
+3. **Quadrants.** α, φ and φ' use atan2.
+4. **Axis tests** share one tolerance :data:`AXIS_TOL`, in the order overlap,
+   parallel (antiparallel included), skew/intersecting. In the parallel case
+   s_z = 0, so n = 0 and p = -u_z; a is a signed offset.
+5. **Inertia reference point.** Each link stores its tensor about its centre
+   of mass (what Newton–Euler of Siciliano et al. and Pinocchio take) and, for
+   reference, about D_i (the paper's printed Steiner step).
+6. **Prismatic joints** need nothing special here: the per-state vector
+   r_{D(i-1),D(i)} is recomputed by the dynamics code from A_i^{i-1}(q).
+
+Numbering (0-based in code, 1-based in the paper): modules ``k = 0..N-1``
+carry joints ``k``; D-H frames ``i = 0..N+1`` where frame 0 is the base input
+frame and frame ``i >= 1`` sits at the joint point PJ_i (frame N+1 at the
+output connector of the last module). Link ``i`` (``i = 1..N+1``) is the
+transform ``frame_{i-1}2frame_i``::
+
+    A_i^{i-1}(q) = T_z(-p_i) R_z(γ_i + q_{i-1}) T_x(a_i) R_x(α_i) T_z(n_i)   revolute
+    A_i^{i-1}(q) = T_z(-p_i + q_{i-1}) R_z(γ_i) T_x(a_i) R_x(α_i) T_z(n_i)   prismatic
+    A_1^0        = T_z(-p_1) R_z(γ_1) T_x(a_1) R_x(α_1) T_z(n_1)             fixed
+
+where ``q_{i-1}`` is the variable of the joint of module ``i`` (1-based),
+i.e. joint index ``i - 1`` in 0-based code; link ``i`` is the rigid body moved
+by that joint.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from modrobot_ros.assembly import Assembly
+from modrobot_ros.errors import AssemblyError, ModelError
+from modrobot_ros.frames import inverse, rot_x, rot_z, trans_x, trans_z
+from modrobot_ros.records import JointParams, JointType, ModuleRecord, PartParams
+
+#: Shared tolerance of the axis tests (overlap, parallel, s_z = 0): |sin| of the
+#: angle between consecutive joint axes, and the lateral offset between them in
+#: m. Well above the rounding of products of ~10 transforms (~1e-15) and well
+#: below any real module geometry.
+AXIS_TOL = 1e-9
+
+FIXED = "fixed"
+
+_ZERO_PART = PartParams()
+
+
+def _frozen(a: np.ndarray) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+def proximal_transform(part: PartParams) -> np.ndarray:
+    """``in2joint``: R_z(-δpl) T_z(-ppl) T_x(apl) R_x(αpl) T_z(npl), input frame → PJ."""
+    return (rot_z(-part.delta) @ trans_z(-part.p) @ trans_x(part.a) @ rot_x(part.alpha)
+            @ trans_z(part.n))
+
+
+def distal_transform(part: PartParams) -> np.ndarray:
+    """``joint2out``: T_z(-pdl) T_x(adl) R_x(αdl) T_z(ndl) R_z(δdl), PJ → output frame."""
+    return (trans_z(-part.p) @ trans_x(part.a) @ rot_x(part.alpha) @ trans_z(part.n)
+            @ rot_z(part.delta))
+
+
+def dh_transform(a: float, alpha: float, p: float, n: float, theta: float, d: float) -> np.ndarray:
+    """T_z(-p + d) R_z(θ) T_x(a) R_x(α) T_z(n): the extended D-H link transform."""
+    ct, st, ca, sa = math.cos(theta), math.sin(theta), math.cos(alpha), math.sin(alpha)
+    # Closed form of eq. (4) with the joint displacement d added to -p.
+    return np.array([
+        [ct, -ca * st, sa * st, a * ct + n * sa * st],
+        [st, ca * ct, -sa * ct, a * st - n * sa * ct],
+        [0.0, sa, ca, n * ca - p + d],
+        [0.0, 0.0, 0.0, 1.0],
+    ])
+
+
+@dataclass(frozen=True, slots=True)
+class DHLink:
+    """One row of the extended D-H table plus the rigid body it moves.
+
+    Kinematics (Sec. III-A): ``a`` m, ``alpha`` rad, ``p`` m, ``n`` m, ``gamma``
+    rad; ``joint_type`` is ``"fixed"`` (link 1), ``"revolute"`` or
+    ``"prismatic"``; ``joint`` is the 0-based index of the joint that moves
+    this link (-1 for the fixed link); ``phi`` is φ_i of eq. (3), kept because
+    the flange and the inertia transform need it; ``case`` is the axis case
+    ("overlap", "parallel" or "skew").
+
+    Dynamics (Sec. III-B), in the D-H frame of this link: ``mass`` kg,
+    ``com`` r_{D_i,C_i}^i m, ``inertia_com`` about the centre of mass and
+    ``inertia_origin`` (the paper's I_i^i) about D_i, kg·m², both along the
+    D-H axes.
+    """
+
+    a: float
+    alpha: float
+    p: float
+    n: float
+    gamma: float
+    joint_type: str
+    joint: int
+    phi: float
+    case: str
+    mass: float
+    com: np.ndarray
+    inertia_com: np.ndarray
+    inertia_origin: np.ndarray
+
+    def transform(self, q: float = 0.0) -> np.ndarray:
+        """``frame_{i-1}2frame_i`` at joint value ``q`` (ignored for the fixed link)."""
+        if self.joint_type == JointType.PRISMATIC.value:
+            return dh_transform(self.a, self.alpha, self.p, self.n, self.gamma, q)
+        if self.joint_type == JointType.REVOLUTE.value:
+            return dh_transform(self.a, self.alpha, self.p, self.n, self.gamma + q, 0.0)
+        return dh_transform(self.a, self.alpha, self.p, self.n, self.gamma, 0.0)
+
+
+@dataclass(frozen=True, slots=True)
+class JointInfo:
+    """A joint of the synthesised robot: name, type, limits and friction FJ."""
+
+    name: str
+    joint_type: JointType
+    module_uid: int
+    friction: float
+    position_min: float
+    position_max: float
+    velocity_max: float
+    effort_max: float
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class DHModel:
+    """The synthesised description of a serial modular robot. Not for calculation:
+    :class:`modrobot_ros.model.RobotModel` and :mod:`modrobot_ros.newton_euler`
+    compute with it.
+
+    :ivar links: N+1 :class:`DHLink` rows; ``links[0]`` is link 1 (fixed to the base).
+    :ivar joints: N :class:`JointInfo`, in chain order.
+    :ivar world2base: pose of D-H frame 0 (the first module's input frame) in the world.
+    :ivar last2flange: ``frame_{N+1}2flange`` = R_z(-φ_{N+1}); the flange is the
+        output connector frame of the last module.
+    :ivar gravity: gravity in the world frame, m/s².
+    :ivar module_uids: uids of the modules, base first.
+    """
+
+    links: tuple[DHLink, ...]
+    joints: tuple[JointInfo, ...]
+    world2base: np.ndarray
+    last2flange: np.ndarray
+    gravity: np.ndarray
+    module_uids: tuple[int, ...]
+
+    @property
+    def nq(self) -> int:
+        """Number of joints N."""
+        return len(self.joints)
+
+    @property
+    def joint_names(self) -> list[str]:
+        return [j.name for j in self.joints]
+
+    @property
+    def friction(self) -> np.ndarray:
+        """FJ of every joint, shape (N,)."""
+        return np.array([j.friction for j in self.joints])
+
+    def check_q(self, q: np.ndarray, name: str = "q") -> np.ndarray:
+        """``q`` as a float array of shape (N,), or a :class:`ModelError`."""
+        arr = np.asarray(q, dtype=np.float64)
+        if arr.shape != (self.nq,):
+            raise ModelError(f"{name} has shape {arr.shape}, the model has {self.nq} joints")
+        if not np.all(np.isfinite(arr)):
+            raise ModelError(f"{name} (={arr.tolist()}) must be finite")
+        return arr
+
+    def dh_table(self) -> list[dict]:
+        """The D-H table as a list of plain dicts (for logs and JSON)."""
+        return [{"a": l.a, "alpha": l.alpha, "p": l.p, "n": l.n, "gamma": l.gamma,
+                 "joint_type": l.joint_type} for l in self.links]
+
+    def frames(self, q: np.ndarray) -> list[np.ndarray]:
+        """World poses ``world2frame_i`` of D-H frames 0..N+1 at ``q``."""
+        q = self.check_q(q)
+        out = [np.array(self.world2base)]
+        for link in self.links:
+            qi = q[link.joint] if link.joint >= 0 else 0.0
+            out.append(out[-1] @ link.transform(qi))
+        return out
+
+    def flange(self, q: np.ndarray) -> np.ndarray:
+        """``world2flange`` at ``q``: the output connector frame of the last module."""
+        return self.frames(q)[-1] @ self.last2flange
+
+
+def _classify(f_prime: np.ndarray) -> tuple[str, float]:
+    """The axis case of eq. (3) and φ_i, from F'_i (z_{i-1} is the z axis)."""
+    r_prime = f_prime[:3, :3]
+    u_prime = f_prime[:3, 3]
+    z_i = r_prime[:, 2]
+    cross = np.array([z_i[1], -z_i[0], 0.0])  # z_i × z_{i-1} with z_{i-1} = e_z
+    if np.linalg.norm(cross) < AXIS_TOL:
+        lateral = np.array([u_prime[0], u_prime[1], 0.0])
+        if np.linalg.norm(lateral) < AXIS_TOL:
+            return "overlap", 0.0
+        v = r_prime.T @ u_prime
+        return "parallel", math.atan2(float(v[1]), float(v[0]))
+    v = r_prime.T @ cross
+    return "skew", math.atan2(float(v[1]), float(v[0]))
+
+
+def _link_kinematics(f_prime: np.ndarray) -> tuple[float, float, float, float, float, float, str]:
+    """(a, α, p, n, φ', φ, case) of one connection from F'_i, eqs. (3)–(4)."""
+    case, phi = _classify(f_prime)
+    f = f_prime @ rot_z(phi)
+    r, s, t, u = f[:3, 0], f[:3, 1], f[:3, 2], f[:3, 3]
+    alpha = math.atan2(float(s[2]), float(t[2]))
+    a = float(u[0] * r[0] + u[1] * r[1])
+    phi_prime = math.atan2(float(r[1]), float(r[0]))
+    if case == "skew":
+        n = float((u[0] * r[1] - u[1] * r[0]) / s[2])
+        p = float(n * t[2] - u[2])
+    else:
+        n = 0.0
+        p = float(-u[2])
+    return a, alpha, p, n, phi_prime, phi, case
+
+
+def _link_dynamics(distal: PartParams, proximal: PartParams, io2frame: np.ndarray
+                   ) -> tuple[float, np.ndarray, np.ndarray, np.ndarray]:
+    """Mass, com, inertia about com and about D_i of one link, in its D-H frame (Sec. III-B)."""
+    m = distal.mass + proximal.mass
+    inertia_io = distal.inertia + proximal.inertia  # both about the matched io origin
+    if m > 0.0:
+        r_c_io = (distal.mass * distal.com + proximal.mass * proximal.com) / m
+    else:
+        r_c_io = np.zeros(3)
+    r_dc = (inverse(io2frame) @ np.append(r_c_io, 1.0))[:3]
+    steiner_io = m * (float(r_c_io @ r_c_io) * np.eye(3) - np.outer(r_c_io, r_c_io))
+    rot = io2frame[:3, :3]
+    inertia_com = rot.T @ (inertia_io - steiner_io) @ rot
+    inertia_com = 0.5 * (inertia_com + inertia_com.T)
+    inertia_origin = inertia_com + m * (float(r_dc @ r_dc) * np.eye(3) - np.outer(r_dc, r_dc))
+    return float(m), r_dc, inertia_com, inertia_origin
+
+
+def joint_name(index: int) -> str:
+    """Name of the 0-based joint ``index``: ``joint_1``, ``joint_2``, ..."""
+    return f"joint_{index + 1}"
+
+
+def synthesize(assembly: Assembly) -> DHModel:
+    """Synthesise the extended D-H table and link dynamics of a serial assembly.
+
+    Cost: O(N), a few dozen 4×4 products per module.
+
+    :param assembly: the modules, base first, with base pose and gravity.
+    :return: the immutable model description.
+    :raises AssemblyError: if the assembly is not a serial chain (branching
+        assemblies are a later feature).
+    """
+    if not assembly.is_chain:
+        raise AssemblyError(
+            f"only serial chains can be synthesised for now; parents = {list(assembly.parents)}")
+    modules: Sequence[ModuleRecord] = assembly.modules
+    count = len(modules)
+    links = []
+    phi_prev = 0.0
+    delta_j_prev = 0.0
+    for i in range(count + 1):
+        # Connection i+1 (1-based): virtual module 0 before the first module,
+        # virtual module N+1 after the last one.
+        distal = modules[i - 1].distal if i > 0 else _ZERO_PART
+        proximal = modules[i].proximal if i < count else _ZERO_PART
+        in2joint = proximal_transform(proximal)
+        # F'_i, eq. (2): PJ_{i-1} (first distal auxiliary frame) → PJ_i
+        # (second proximal auxiliary frame). R_z(δdl) R_z(-δpl) = R_z(δdl - δpl).
+        f_prime = distal_transform(distal) @ in2joint
+        a, alpha, p, n, phi_prime, phi, case = _link_kinematics(f_prime)
+        gamma = phi_prime + delta_j_prev - phi_prev
+        if i == 0:
+            joint_type, joint = FIXED, -1
+        else:
+            joint_type, joint = modules[i - 1].joint.joint_type.value, i - 1
+        m, com, inertia_com, inertia_origin = _link_dynamics(distal, proximal, in2joint @ rot_z(phi))
+        links.append(DHLink(a=a, alpha=alpha, p=p, n=n, gamma=gamma, joint_type=joint_type,
+                            joint=joint, phi=phi, case=case, mass=m, com=_frozen(com),
+                            inertia_com=_frozen(inertia_com),
+                            inertia_origin=_frozen(inertia_origin)))
+        phi_prev = phi
+        delta_j_prev = modules[i].joint.delta if i < count else 0.0
+    joints = tuple(_joint_info(k, m.uid, m.joint) for k, m in enumerate(modules))
+    return DHModel(links=tuple(links), joints=joints, world2base=_frozen(assembly.world2base),
+                   last2flange=_frozen(rot_z(-links[-1].phi)), gravity=_frozen(assembly.gravity),
+                   module_uids=tuple(m.uid for m in modules))
+
+
+def _joint_info(index: int, uid: int, joint: JointParams) -> JointInfo:
+    return JointInfo(name=joint_name(index), joint_type=joint.joint_type, module_uid=uid,
+                     friction=joint.friction, position_min=joint.position_min,
+                     position_max=joint.position_max, velocity_max=joint.velocity_max,
+                     effort_max=joint.effort_max)
