@@ -68,12 +68,16 @@ def rpy_to_matrix(rpy: np.ndarray) -> np.ndarray:
 
 
 def matrix_to_rpy(r: np.ndarray) -> tuple[float, float, float]:
-    """Inverse of :func:`rpy_to_matrix` (pitch in [-π/2, π/2]; yaw = 0 at gimbal lock)."""
-    sp = -float(r[2, 0])
-    if abs(sp) >= 1.0 - 1e-12:
-        # Gimbal lock: only roll - yaw (or roll + yaw) is defined; put it all in roll.
-        pitch = math.copysign(math.pi / 2, sp)
-        roll = math.atan2(math.copysign(1.0, sp) * float(r[0, 1]), float(r[1, 1]))
-        return roll, pitch, 0.0
-    return (math.atan2(float(r[2, 1]), float(r[2, 2])), math.asin(sp),
+    """Inverse of :func:`rpy_to_matrix`, pitch in [-π/2, π/2].
+
+    Pitch comes from atan2 (well conditioned near ±π/2). At gimbal lock
+    (cos(pitch) < 1e-10, e.g. the exact right angles of real modules) only
+    roll ∓ yaw is defined; yaw is set to 0 and everything goes into roll.
+    """
+    cp = math.hypot(float(r[0, 0]), float(r[1, 0]))
+    pitch = math.atan2(-float(r[2, 0]), cp)
+    if cp < 1e-10:
+        sign = 1.0 if pitch > 0 else -1.0
+        return math.atan2(sign * float(r[0, 1]), float(r[1, 1])), pitch, 0.0
+    return (math.atan2(float(r[2, 1]), float(r[2, 2])), pitch,
             math.atan2(float(r[1, 0]), float(r[0, 0])))
