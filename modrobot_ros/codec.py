@@ -1,0 +1,320 @@
+"""The versioned binary blob that one module stores about itself.
+
+A module keeps its parameters in local memory and forwards them to the central
+control unit when the arm is assembled (Giusti & Althoff 2015, Sec. II and
+III). The blob holds exactly the information of the paper's Table I
+(kinematics: a, α, p, n, δ of the proximal and distal parts, δ^j and the joint
+type) and Table II (dynamics: m, I and r_C of both parts and the joint
+friction FJ), plus the module's unique id, its type name and the joint limits
+that :class:`~modrobot_ros.records.JointParams` carries. The byte-by-byte
+description, the error messages and a worked example (Table III, module b) are
+in ``docs/blob_format.md``.
+
+Format version 1, little-endian throughout, :data:`BLOB_SIZE` = 178 bytes::
+
+    offset  size  content
+         0    30  header   (:data:`HEADER`)
+        30   144  payload  (:data:`PAYLOAD`: 36 float32, :data:`PAYLOAD_FIELDS`)
+       174     4  CRC-32   (:data:`CRC`, zlib.crc32 over bytes 0..173)
+
+On a classic CAN bus (8 data bytes per frame) a blob needs ceil(178/8) = 23
+frames sent raw, or ceil(178/7) = 26 frames with a 1-byte segment header per
+frame. The values are float32 rather than float64 to keep discovery cheap: at
+1 Mbit/s a full 8-byte frame with an 11-bit id takes 111 bits (135 with
+worst-case bit stuffing), so a 7-module arm costs 7 × 26 = 182 frames, at most
+~25 ms of bus time; float64 would need 322 bytes, 46 frames per module and
+~43 ms.
+
+Precision: the uid, the type name and the joint type are stored exactly. Every
+other value is rounded to the nearest float32: a relative error of at most
+2**-24 ≈ 6e-8 for magnitudes >= 2**-126 ≈ 1.2e-38, an absolute error of at most
+2**-150 below that. :func:`quantize` gives the record as the blob stores it.
+The off-diagonal inertia entries are stored once each, as the mean of the two
+symmetric entries of the record's tensor.
+
+All values are SI, in the units and frames of :mod:`modrobot_ros.records`.
+
+:references: M. Giusti and M. Althoff, "Automatic centralized controller
+    design for modular and reconfigurable robot manipulators", 2015,
+    Tables I and II.
+"""
+
+from __future__ import annotations
+
+import struct
+import zlib
+
+import numpy as np
+
+from modrobot_ros.errors import BlobError, ValidationError
+from modrobot_ros.records import (
+    TYPE_NAME_MAX,
+    JointParams,
+    JointType,
+    ModuleRecord,
+    PartParams,
+    inertia_from_six,
+)
+
+#: First two bytes of every blob, of every format version.
+MAGIC = b"MR"
+#: The format version this build writes (and the newest one it reads).
+FORMAT_VERSION = 1
+
+#: Joint type codes, bits 0-3 of the flags byte.
+JOINT_TYPE_REVOLUTE = 0
+JOINT_TYPE_PRISMATIC = 1
+_JOINT_TYPE_CODES = {JointType.REVOLUTE: JOINT_TYPE_REVOLUTE,
+                     JointType.PRISMATIC: JOINT_TYPE_PRISMATIC}
+_JOINT_TYPES = {code: jt for jt, code in _JOINT_TYPE_CODES.items()}
+#: Bits of the flags byte that hold the joint type code.
+JOINT_TYPE_MASK = 0x0F
+#: Bits of the flags byte reserved for later versions; version 1 requires 0.
+RESERVED_FLAGS_MASK = 0xF0
+
+# Header, 30 bytes: magic (2s), format version (B), flags (B: bits 0-3 joint
+# type code, bits 4-7 reserved), payload length in bytes (H: from the end of
+# the header up to but excluding the CRC), uid (Q), type name (16s: ASCII,
+# NUL-padded).
+HEADER = struct.Struct("<2sBBHQ16s")
+
+# Payload, 144 bytes: 36 float32 in this order --
+#   proximal part (15): a, alpha, p, n, delta, mass, com x, com y, com z,
+#                       ixx, iyy, izz, ixy, ixz, iyz
+#   joint (6):          delta, friction, position_min, position_max,
+#                       velocity_max, effort_max
+#   distal part (15):   as the proximal part.
+PAYLOAD = struct.Struct("<36f")
+
+# Trailer, 4 bytes: CRC-32 (I) of every byte before it (zlib.crc32).
+CRC = struct.Struct("<I")
+
+#: Total size of a version-1 blob in bytes (178).
+BLOB_SIZE = HEADER.size + PAYLOAD.size + CRC.size
+
+_PART_FIELDS = ("a", "alpha", "p", "n", "delta", "mass", "com.x", "com.y", "com.z",
+                "inertia.ixx", "inertia.iyy", "inertia.izz",
+                "inertia.ixy", "inertia.ixz", "inertia.iyz")
+_JOINT_FIELDS = ("delta", "friction", "position_min", "position_max",
+                 "velocity_max", "effort_max")
+#: Names of the 36 payload values, in blob order.
+PAYLOAD_FIELDS: tuple[str, ...] = (
+    tuple(f"proximal.{f}" for f in _PART_FIELDS)
+    + tuple(f"joint.{f}" for f in _JOINT_FIELDS)
+    + tuple(f"distal.{f}" for f in _PART_FIELDS))
+
+# Payload length for each format version this build reads. A version 2 adds
+# its own entry and decoder here (see docs/blob_format.md, "Versioning").
+_PAYLOAD_LENGTHS = {1: PAYLOAD.size}
+
+_OFFSET_VERSION = 2
+_OFFSET_FLAGS = 3
+_OFFSET_LENGTH = 4
+_OFFSET_TYPE_NAME = 14
+_OFFSET_CRC = HEADER.size + PAYLOAD.size
+
+
+def blob_crc(blob: bytes | bytearray | memoryview) -> int:
+    """The CRC-32 a blob must carry: zlib.crc32 of all but its last 4 bytes.
+
+    :param blob: a whole blob, CRC included (its stored CRC is ignored).
+    :return: the CRC as an unsigned 32-bit integer.
+    """
+    return zlib.crc32(memoryview(blob)[:-CRC.size]) & 0xFFFFFFFF
+
+
+def _part_values(part: PartParams) -> list[float]:
+    i = part.inertia
+    # The record accepts a tensor that is symmetric to within INERTIA_RTOL;
+    # the blob has room for one value per pair, so store their mean.
+    return [part.a, part.alpha, part.p, part.n, part.delta, part.mass,
+            *(float(x) for x in part.com),
+            float(i[0, 0]), float(i[1, 1]), float(i[2, 2]),
+            0.5 * (float(i[0, 1]) + float(i[1, 0])),
+            0.5 * (float(i[0, 2]) + float(i[2, 0])),
+            0.5 * (float(i[1, 2]) + float(i[2, 1]))]
+
+
+def _payload_values(record: ModuleRecord) -> list[float]:
+    j = record.joint
+    return (_part_values(record.proximal)
+            + [j.delta, j.friction, j.position_min, j.position_max,
+               j.velocity_max, j.effort_max]
+            + _part_values(record.distal))
+
+
+def _part_from_values(name: str, v: tuple[float, ...]) -> PartParams:
+    try:
+        return PartParams(a=v[0], alpha=v[1], p=v[2], n=v[3], delta=v[4], mass=v[5],
+                          com=np.array(v[6:9]), inertia=inertia_from_six(v[9:15]))
+    except ValidationError as err:
+        # PartParams does not know which part it is; say so, as from_yaml_dict does.
+        raise ValidationError(f"{name}.{err}") from err
+
+
+def _record_from_values(uid: int, type_name: str, joint_type: JointType,
+                        v: tuple[float, ...]) -> ModuleRecord:
+    """Build and validate a record from the 36 payload values (blob order).
+
+    The parts and the joint are built in blob order, so the first invalid
+    value in the blob is the one reported.
+    """
+    proximal = _part_from_values("proximal", v[:15])
+    joint = JointParams(joint_type=joint_type, delta=v[15], friction=v[16],
+                        position_min=v[17], position_max=v[18],
+                        velocity_max=v[19], effort_max=v[20])
+    distal = _part_from_values("distal", v[21:36])
+    return ModuleRecord(uid=uid, type_name=type_name, proximal=proximal, joint=joint,
+                        distal=distal)
+
+
+def encode(record: ModuleRecord) -> bytes:
+    """Serialise a module record into a format-version-1 blob.
+
+    :param record: the record to store.
+    :return: :data:`BLOB_SIZE` bytes.
+    :raises TypeError: if ``record`` is not a :class:`ModuleRecord`.
+    :raises ValidationError: if a value is finite in float64 but overflows
+        float32 (the message names the module and the field), or if the record
+        is no longer valid once rounded to float32 (for instance position
+        limits 1e-9 rad apart that round to the same float32): such a blob
+        would not decode, so it is never written.
+    """
+    if not isinstance(record, ModuleRecord):
+        raise TypeError(f"encode() needs a ModuleRecord, got {type(record).__name__}")
+    values = _payload_values(record)
+    try:
+        payload = PAYLOAD.pack(*values)
+    except OverflowError:
+        # struct refuses exactly the values that round to ±inf in float32;
+        # find them to name them.
+        bad = []
+        for name, value in zip(PAYLOAD_FIELDS, values):
+            try:
+                struct.pack("<f", value)
+            except OverflowError:
+                bad.append(f"{name} (={value!r})")
+        raise ValidationError(
+            f"module {record.uid_hex}: {', '.join(bad)} overflows float32 (|x| must round to "
+            f"at most {float(np.finfo(np.float32).max):.9g}); the blob stores float32") from None
+    # Check that the stored values still make a valid record, so that every
+    # blob written here decodes.
+    try:
+        _record_from_values(record.uid, record.type_name, record.joint.joint_type,
+                            PAYLOAD.unpack(payload))
+    except ValidationError as err:
+        raise ValidationError(
+            f"module {record.uid_hex}: not storable in a float32 blob; after rounding "
+            f"to float32: {err}") from err
+    header = HEADER.pack(MAGIC, FORMAT_VERSION, _JOINT_TYPE_CODES[record.joint.joint_type],
+                         PAYLOAD.size, record.uid, record.type_name.encode("ascii"))
+    body = header + payload
+    return body + CRC.pack(zlib.crc32(body) & 0xFFFFFFFF)
+
+
+def decode(blob: bytes | bytearray | memoryview) -> ModuleRecord:
+    """Parse and validate a blob written by :func:`encode`.
+
+    The checks run in this order, and the first that fails raises: type,
+    header size, magic, format version, flags (reserved bits, then joint type
+    code), payload length field, total size, CRC-32, type name, and finally the
+    validation of the values as a :class:`ModuleRecord`.
+
+    :param blob: the blob; it is copied before it is parsed.
+    :return: the validated record.
+    :raises BlobError: if any check fails; the message says what is wrong, at
+        which byte offset, what was expected and what was found. A
+        :class:`ValidationError` of the values is kept as ``__cause__``.
+    """
+    if not isinstance(blob, (bytes, bytearray, memoryview)):
+        raise BlobError(
+            f"blob must be bytes-like (bytes, bytearray or memoryview), got "
+            f"{type(blob).__name__}")
+    try:
+        data = blob.tobytes() if isinstance(blob, memoryview) else bytes(blob)
+    except ValueError as err:  # a released memoryview
+        raise BlobError(f"blob cannot be read: {err}") from err
+    size = len(data)
+    if size < HEADER.size:
+        raise BlobError(f"truncated: {size} bytes, the header needs {HEADER.size}")
+    magic, version, flags, length, uid, raw_name = HEADER.unpack_from(data)
+    if magic != MAGIC:
+        raise BlobError(
+            f"bad magic at offset 0: expected {MAGIC!r} ({MAGIC.hex(' ')}), found {magic!r} "
+            f"({magic.hex(' ')})")
+    if version not in _PAYLOAD_LENGTHS:
+        supported = ", ".join(str(v) for v in sorted(_PAYLOAD_LENGTHS))
+        raise BlobError(
+            f"format version {version} is not supported; this build reads version "
+            f"{supported} (offset {_OFFSET_VERSION})")
+    if flags & RESERVED_FLAGS_MASK:
+        raise BlobError(
+            f"reserved flag bits set at offset {_OFFSET_FLAGS}: flags byte is {flags:#04x}, "
+            f"bits {RESERVED_FLAGS_MASK:#04x} must be 0 in format version {version}")
+    code = flags & JOINT_TYPE_MASK
+    if code not in _JOINT_TYPES:
+        known = ", ".join(f"{c} {jt.value}" for c, jt in sorted(_JOINT_TYPES.items()))
+        raise BlobError(
+            f"unknown joint type code {code} at offset {_OFFSET_FLAGS} (flags byte "
+            f"{flags:#04x}); known codes: {known}")
+    expected_length = _PAYLOAD_LENGTHS[version]
+    if length != expected_length:
+        raise BlobError(
+            f"bad length: payload length field at offset {_OFFSET_LENGTH} is {length}, "
+            f"format version {version} needs {expected_length}")
+    expected_size = HEADER.size + length + CRC.size
+    if size != expected_size:
+        what = "truncated" if size < expected_size else "trailing bytes"
+        raise BlobError(
+            f"bad length: blob is {size} bytes, expected {HEADER.size} (header) + {length} "
+            f"(payload) + {CRC.size} (CRC) = {expected_size} ({what})")
+    crc_offset = HEADER.size + length
+    (stored_crc,) = CRC.unpack_from(data, crc_offset)
+    computed_crc = zlib.crc32(memoryview(data)[:crc_offset]) & 0xFFFFFFFF
+    if stored_crc != computed_crc:
+        raise BlobError(
+            f"CRC mismatch: stored CRC-32 at offset {crc_offset} is {stored_crc:#010x}, "
+            f"CRC-32 of bytes 0..{crc_offset - 1} is {computed_crc:#010x}")
+    where = f"blob of module {uid:#018x}"
+    type_name = _decode_type_name(raw_name, where)
+    values = PAYLOAD.unpack_from(data, HEADER.size)
+    try:
+        return _record_from_values(uid, type_name, _JOINT_TYPES[code], values)
+    except ValidationError as err:
+        # ModuleRecord prefixes some messages with the module id; say it once.
+        msg = str(err).removeprefix(f"module {uid:#018x}: ")
+        raise BlobError(f"invalid values in {where}: {msg}") from err
+
+
+def _decode_type_name(raw: bytes, where: str) -> str:
+    """The type name field: 1 to 16 ASCII characters, then NULs to the end."""
+    end = raw.find(b"\0")
+    end = len(raw) if end < 0 else end
+    for i, byte in enumerate(raw[:end]):
+        if byte >= 0x80:
+            raise BlobError(
+                f"type name of {where} is not ASCII: byte {byte:#04x} at offset "
+                f"{_OFFSET_TYPE_NAME + i}")
+    if end == 0:
+        raise BlobError(
+            f"type name of {where} is empty: offset {_OFFSET_TYPE_NAME} is NUL; expected 1 to "
+            f"{TYPE_NAME_MAX} ASCII characters")
+    for i in range(end, len(raw)):
+        if raw[i] != 0:
+            raise BlobError(
+                f"type name of {where} is not NUL-padded: byte {raw[i]:#04x} at offset "
+                f"{_OFFSET_TYPE_NAME + i} follows the NUL at offset {_OFFSET_TYPE_NAME + end}")
+    return raw[:end].decode("ascii")
+
+
+def quantize(record: ModuleRecord) -> ModuleRecord:
+    """The record as the blob stores it: ``decode(encode(record))``.
+
+    Every float is rounded to the nearest float32 and the inertia tensors are
+    made exactly symmetric; uid, type name and joint type are unchanged.
+
+    :param record: a valid record.
+    :return: the record a module bus delivers for ``record``.
+    :raises ValidationError: as :func:`encode`.
+    """
+    return decode(encode(record))
