@@ -164,6 +164,8 @@ class PartParams:
         object.__setattr__(self, "com", com)
         inertia = _frozen_array(self.inertia, (3, 3), "inertia")
         _check_inertia("inertia", self.mass, com, inertia)
+        # Store the exactly symmetric tensor (the check allowed rounding-level asymmetry).
+        inertia = _frozen_array(0.5 * (inertia + inertia.T), (3, 3), "inertia")
         object.__setattr__(self, "inertia", inertia)
 
     def __eq__(self, other: object) -> bool:

@@ -239,7 +239,8 @@ def _link_kinematics(f_prime: np.ndarray) -> tuple[float, float, float, float, f
     else:
         n = 0.0
         p = float(-u[2])
-    return a, alpha, p, n, phi_prime, phi, case
+    # + 0.0 turns -0.0 into 0.0 so tables and JSON read cleanly.
+    return a + 0.0, alpha + 0.0, p + 0.0, n + 0.0, phi_prime, phi, case
 
 
 def _link_dynamics(distal: PartParams, proximal: PartParams, io2frame: np.ndarray
