@@ -21,6 +21,14 @@ BUILD_STAMP=$ROOT/install/.modrobot-build-inputs.sha256
 log() { echo "setup: $*"; }
 die() { echo "setup: ERROR: $*" >&2; exit 1; }
 
+# Several people (and their `make test`) share one checkout: one setup at a time,
+# or two pip runs or colcon builds would write the same files.
+mkdir -p build
+if command -v flock >/dev/null 2>&1; then
+    exec 9>build/.modrobot-setup.lock
+    flock 9 || die "could not lock build/.modrobot-setup.lock"
+fi
+
 # --- tools ------------------------------------------------------------------
 is_py311() { "$1" -c 'import sys; sys.exit(sys.version_info[:2] != (3, 11))' 2>/dev/null; }
 
