@@ -150,8 +150,10 @@ class RobotModel:
         """Geometric Jacobian of the flange origin, 6×N, rows [v; ω] in world axes."""
         q = self.dh.check_q(q)
         d = self._ws(data)
-        return pin.computeFrameJacobian(self.pin_model, d, q, self.flange_id,
-                                        pin.ReferenceFrame.LOCAL_WORLD_ALIGNED).copy()
+        jac = pin.computeFrameJacobian(self.pin_model, d, q, self.flange_id,
+                                       pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+        # eigenpy hands a 6×1 matrix back as a flat array: keep the 2-D shape.
+        return np.array(jac).reshape(6, self.nq)
 
     def inverse_dynamics(self, q: np.ndarray, dq: np.ndarray, ddq: np.ndarray, *,
                          data: pin.Data | None = None) -> np.ndarray:
@@ -167,7 +169,8 @@ class RobotModel:
     def mass_matrix(self, q: np.ndarray, *, data: pin.Data | None = None) -> np.ndarray:
         """M(q), symmetric N×N."""
         q = self.dh.check_q(q)
-        m = pin.crba(self.pin_model, self._ws(data), q)
+        m = np.array(pin.crba(self.pin_model, self._ws(data), q)).reshape(self.nq, self.nq)
+        # crba fills the upper triangle only.
         return np.triu(m) + np.triu(m, 1).T
 
     def coriolis(self, q: np.ndarray, dq: np.ndarray, *, data: pin.Data | None = None

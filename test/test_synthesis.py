@@ -1,0 +1,220 @@
+"""The extended D-H synthesis and both dynamics implementations against the reference.
+
+The reference (``reference_model.ReferenceArm``) composes each module's raw
+transforms and rigid bodies and computes M, c, g by a Jacobian/Lagrangian
+formulation: it shares no code with the D-H synthesis, the numpy NE_mod or
+the Pinocchio model built from the synthesis. Agreement to 1e-9 on random
+heterogeneous chains, with every axis case of eq. (3), is the check that the
+corrections of giusti-althoff-notes.md are in place.
+
+Tolerance: 1e-9 relative to max(1, |reference|). Products of ~30 4×4
+transforms and O(N) recursions accumulate ~1e-14; 1e-9 leaves room for the
+shared axis tolerance (AXIS_TOL = 1e-9) while catching any wrong term, which
+shows up at 1e-3 or more.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pinocchio as pin
+import pytest
+
+from modrobot_ros import newton_euler as ne
+from modrobot_ros.assembly import Assembly
+from modrobot_ros.errors import AssemblyError, ModelError
+from modrobot_ros.library import load_assembly
+from modrobot_ros.model import RobotModel
+from modrobot_ros.synthesis import synthesize
+from modrobot_ros.urdf import to_urdf
+from random_modules import random_chain, random_state
+from reference_model import ReferenceArm
+
+TOL = 1e-9
+PAPER = "config/assemblies/paper_babac.yaml"
+
+
+def close(actual: np.ndarray, expected: np.ndarray, tol: float = TOL) -> bool:
+    expected = np.asarray(expected)
+    return float(np.max(np.abs(np.asarray(actual) - expected), initial=0.0)) <= tol * max(
+        1.0, float(np.max(np.abs(expected), initial=0.0)))
+
+
+def compare_all(assembly: Assembly, rng: np.random.Generator, states: int = 3) -> None:
+    """FK, Jacobian, g, M, c, tau and forward dynamics of all three models vs the reference."""
+    ref = ReferenceArm(assembly)
+    dh = synthesize(assembly)
+    robot = RobotModel(dh)
+    for _ in range(states):
+        q, dq, ddq = random_state(rng, assembly)
+        # Kinematics: the flange and every module output frame / joint axis.
+        assert close(dh.flange(q), ref.flange(q)), "D-H flange"
+        assert close(robot.flange(q), ref.flange(q)), "Pinocchio flange"
+        frames = dh.frames(q)
+        axes_o, axes_z = ref.joint_axes(q)
+        for k in range(dh.nq):
+            # The joint of module k acts on z of D-H frame k+1 through its origin.
+            z = frames[k + 1][:3, 2]
+            o = frames[k + 1][:3, 3]
+            assert close(z, axes_z[:, k]), f"joint axis {k}"
+            # The D-H origin lies on the joint axis, not necessarily at PJ.
+            offset = o - axes_o[:, k]
+            assert close(offset - (offset @ z) * z, np.zeros(3)), f"axis line {k}"
+        assert close(robot.jacobian(q), ref.jacobian(q)), "Jacobian"
+        # Dynamics.
+        m_ref = ref.mass_matrix(q)
+        g_ref = ref.gravity(q)
+        c_ref = ref.coriolis(q, dq)
+        tau_ref = ref.inverse_dynamics(q, dq, ddq)
+        assert close(ne.mass_matrix(dh, q), m_ref), "NE M"
+        assert close(robot.mass_matrix(q), m_ref), "Pinocchio M"
+        assert close(ne.gravity(dh, q), g_ref), "NE g"
+        assert close(robot.gravity(q), g_ref), "Pinocchio g"
+        assert close(ne.coriolis(dh, q, dq), c_ref), "NE c"
+        assert close(robot.coriolis(q, dq), c_ref), "Pinocchio c"
+        assert close(ne.rnea(dh, q, dq, ddq), tau_ref), "NE tau"
+        assert close(robot.inverse_dynamics(q, dq, ddq), tau_ref), "Pinocchio tau"
+        # id(fd(tau)) == tau, with fd from Pinocchio's ABA and id from the reference.
+        ddq_fd = robot.forward_dynamics(q, dq, tau_ref)
+        assert close(ref.inverse_dynamics(q, dq, ddq_fd), tau_ref), "fd/id round trip"
+
+
+def test_paper_arm_against_reference() -> None:
+    compare_all(load_assembly(PAPER), np.random.default_rng(0), states=20)
+
+
+@pytest.mark.parametrize("mount", ["floor", "ceiling", "wall"])
+def test_paper_arm_mounts(mount: str) -> None:
+    """Gravity direction and base pose are configurable (notes: 'Make both configurable')."""
+    asm = load_assembly(PAPER)
+    base = np.eye(4)
+    if mount == "ceiling":
+        base[:3, :3] = np.diag([1.0, -1.0, -1.0])
+        base[2, 3] = 2.0
+    elif mount == "wall":
+        base[:3, :3] = np.array([[0.0, 0.0, 1.0], [0.0, 1.0, 0.0], [-1.0, 0.0, 0.0]])
+    mounted = Assembly.chain(asm.modules, world2base=base, gravity=asm.gravity)
+    compare_all(mounted, np.random.default_rng(1), states=5)
+
+
+# Hundreds of random heterogeneous chains, 1-12 modules, mixed joint types,
+# δ offsets, |α| > π/2 and random axis cases per connection; seed in the id.
+@pytest.mark.parametrize("seed", range(300))
+def test_random_chains_against_reference(seed: int) -> None:
+    rng = np.random.default_rng(seed)
+    compare_all(random_chain(rng, int(rng.integers(1, 13))), rng, states=2)
+
+
+# Each axis case of eq. (3) on every connection of a chain, both joint types.
+@pytest.mark.parametrize("kind", ["generic", "intersecting", "parallel", "antiparallel",
+                                  "coincident"])
+@pytest.mark.parametrize("seed", range(8))
+def test_axis_cases_against_reference(kind: str, seed: int) -> None:
+    rng = np.random.default_rng(1000 + seed)
+    compare_all(random_chain(rng, 6, connections=kind), rng, states=2)
+
+
+@pytest.mark.parametrize("kind", ["parallel", "antiparallel", "coincident"])
+def test_parallel_cases_give_zero_alpha_or_pi(kind: str) -> None:
+    """Parallel axes: s_z = 0, so n = 0 and α ∈ {0, ±π} (notes, item 4)."""
+    rng = np.random.default_rng(7)
+    dh = synthesize(random_chain(rng, 5, connections=kind))
+    for link in dh.links[1:-1]:
+        assert link.case in ("parallel", "overlap")
+        assert link.n == 0.0
+        assert min(abs(link.alpha), abs(abs(link.alpha) - np.pi)) < 1e-9
+        if kind == "coincident":
+            assert link.case == "overlap" and abs(link.a) < 1e-9
+
+
+def test_single_module_and_one_joint_types() -> None:
+    # Single-module chains of each joint type are the smallest assemblies.
+    for seed, jt in ((1, "revolute"), (2, "prismatic")):
+        rng = np.random.default_rng(seed)
+        compare_all(random_chain(rng, 1, joint_types=jt), rng, states=5)
+
+
+def test_table_iii_dh_table() -> None:
+    """The [b-a-b-a-c] D-H table, derived by hand from Table III and docs/conventions.md.
+
+    Link 1: base input frame to PJ of b: p = -(-0.1) along z → p = -0.1 (frame 1 is
+    0.1 above the base). Link 2: PJ_b → PJ_a: b's distal (p=-0.1) then a's proximal
+    (p=-0.1, α=-π/2) → p = -0.2, α = -π/2. Link 3: PJ_a → PJ_b: a's distal
+    (α=-π/2, n=0.1) then b's proximal (p=-0.1) → n = 0.2, α = -π/2, γ = δj(a) = π.
+    Links 4, 5 repeat 2, 3. Link 6: PJ_c → out: p = -0.05 along the prismatic axis.
+    """
+    dh = synthesize(load_assembly(PAPER))
+    expected = [  # (a, alpha, p, n, gamma, joint_type)
+        (0.0, 0.0, -0.1, 0.0, 0.0, "fixed"),
+        (0.0, -np.pi / 2, -0.2, 0.0, 0.0, "revolute"),
+        (0.0, -np.pi / 2, 0.0, 0.2, np.pi, "revolute"),
+        (0.0, -np.pi / 2, -0.2, 0.0, 0.0, "revolute"),
+        (0.0, -np.pi / 2, 0.0, 0.2, np.pi, "revolute"),
+        (0.0, 0.0, -0.05, 0.0, 0.0, "prismatic"),
+    ]
+    for row, exp in zip(dh.dh_table(), expected):
+        got = (row["a"], row["alpha"], row["p"], row["n"], row["gamma"])
+        assert np.allclose(got, exp[:5], atol=1e-12), (row, exp)
+        assert row["joint_type"] == exp[5]
+    # Straight arm at q = 0: flange 0.1 + 0.2 + 0.2 + 0.2 + 0.2 + 0.05 = 0.95 m up.
+    assert np.allclose(dh.flange(np.zeros(5)), np.diag([1.0, 1, 1, 1]) + np.array(
+        [[0, 0, 0, 0], [0, 0, 0, 0], [0, 0, 0, 0.95], [0, 0, 0, 0]]), atol=1e-12)
+
+
+@pytest.mark.parametrize("seed", range(40))
+def test_urdf_parses_to_same_dynamics(seed: int) -> None:
+    """Pinocchio's URDF parser reading the exported text gives the same dynamics."""
+    rng = np.random.default_rng(5000 + seed)
+    asm = load_assembly(PAPER) if seed == 0 else random_chain(rng, int(rng.integers(1, 13)))
+    ref = ReferenceArm(asm)
+    dh = synthesize(asm)
+    parsed = pin.buildModelFromXML(to_urdf(dh))
+    parsed.gravity = pin.Motion(np.array(asm.gravity), np.zeros(3))
+    robot = RobotModel(dh, pin_model=parsed)
+    assert list(parsed.names)[1:] == dh.joint_names
+    q, dq, ddq = random_state(rng, asm)
+    assert close(robot.inverse_dynamics(q, dq, ddq), ref.inverse_dynamics(q, dq, ddq))
+    assert close(robot.mass_matrix(q), ref.mass_matrix(q))
+    assert close(robot.flange(q), ref.flange(q))
+    limits = [(j.position_min, j.position_max, j.velocity_max, j.effort_max) for j in dh.joints]
+    assert np.allclose(parsed.lowerPositionLimit, [l[0] for l in limits])
+    assert np.allclose(parsed.upperPositionLimit, [l[1] for l in limits])
+    assert np.allclose(parsed.velocityLimit, [l[2] for l in limits])
+    assert np.allclose(parsed.effortLimit, [l[3] for l in limits])
+
+
+def test_urdf_has_flange_and_names() -> None:
+    text = to_urdf(synthesize(load_assembly(PAPER)))
+    for name in ("base_link", "link_1", "link_5", "flange", "joint_1", "joint_5"):
+        assert f'name="{name}"' in text
+    assert 'type="prismatic"' in text and text.count('type="revolute"') == 4
+
+
+def test_branching_assembly_is_refused_clearly() -> None:
+    asm = load_assembly(PAPER)
+    tree = Assembly(modules=asm.modules, parents=(-1, 0, 0, 2, 3))
+    with pytest.raises(AssemblyError, match="serial chains"):
+        synthesize(tree)
+
+
+@pytest.mark.parametrize("bad", [np.zeros(4), np.array([0, 0, np.nan, 0, 0]),
+                                 np.array([[0.0] * 5])])
+def test_bad_state_vectors_are_refused(bad: np.ndarray) -> None:
+    dh = synthesize(load_assembly(PAPER))
+    robot = RobotModel(dh)
+    with pytest.raises(ModelError):
+        robot.gravity(bad)
+    with pytest.raises(ModelError):
+        ne.gravity(dh, bad)
+
+
+def test_model_from_blobs_matches_yaml_to_float32() -> None:
+    """The model discovery synthesises from blobs equals the YAML one to float32 precision."""
+    from modrobot_ros import codec
+
+    asm = load_assembly(PAPER)
+    from_blobs = Assembly.chain([codec.decode(codec.encode(m)) for m in asm.modules])
+    robot_a, robot_b = RobotModel(synthesize(asm)), RobotModel(synthesize(from_blobs))
+    q = np.array([0.2, 0.4, 0.6, 0.8, 0.1])
+    # float32 keeps 2**-24 ≈ 6e-8 relative per parameter; a few parameters combine.
+    assert close(robot_b.gravity(q), robot_a.gravity(q), 1e-6)
+    assert close(robot_b.mass_matrix(q), robot_a.mass_matrix(q), 1e-6)
