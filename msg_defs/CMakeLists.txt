@@ -3,11 +3,26 @@ project(modrobot_msgs)
 
 find_package(ament_cmake REQUIRED)
 find_package(rosidl_default_generators REQUIRED)
+find_package(builtin_interfaces REQUIRED)
+find_package(std_msgs REQUIRED)
+find_package(geometry_msgs REQUIRED)
 
 rosidl_generate_interfaces(${PROJECT_NAME}
   "msg/PartParameters.msg"
   "msg/JointParameters.msg"
   "msg/ModuleDescriptor.msg"
+  "msg/ModuleAnnouncement.msg"
+  "msg/ModuleChain.msg"
+  "msg/BusStatus.msg"
+  "msg/DHParameters.msg"
+  "msg/RobotModel.msg"
+  "msg/ControllerState.msg"
+  "srv/Rescan.srv"
+  "srv/ComputeDynamics.srv"
+  "srv/ForwardKinematics.srv"
+  "srv/MoveTo.srv"
+  "srv/SimCommand.srv"
+  DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 
 ament_export_dependencies(rosidl_default_runtime)

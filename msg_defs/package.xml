@@ -3,12 +3,16 @@
 <package format="3">
   <name>modrobot_msgs</name>
   <version>0.1.0</version>
-  <description>Messages describing the modules of a modular robot arm (Giusti &amp; Althoff 2015, Tables I and II).</description>
+  <description>Messages and services of modrobot_ros: module descriptors, the discovered chain, the synthesised model, and the discovery, model, controller and simulator services (Giusti &amp; Althoff 2015).</description>
   <maintainer email="modrobot@example.com">modrobot</maintainer>
   <license>Apache-2.0</license>
 
   <buildtool_depend>ament_cmake</buildtool_depend>
   <buildtool_depend>rosidl_default_generators</buildtool_depend>
+
+  <depend>builtin_interfaces</depend>
+  <depend>std_msgs</depend>
+  <depend>geometry_msgs</depend>
 
   <exec_depend>rosidl_default_runtime</exec_depend>
 

@@ -1,0 +1,143 @@
+"""Conversions between modrobot_msgs / ROS messages and core records.
+
+Every function here is a pure field copy; no maths beyond reassembling
+matrices. See docs/interfaces.md for the message semantics.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from geometry_msgs.msg import Pose
+
+from modrobot_msgs.msg import (DHParameters, JointParameters, ModuleChain, ModuleDescriptor,
+                               PartParameters, RobotModel)
+from modrobot_ros.discovery import Chain
+from modrobot_ros.errors import ModelError
+from modrobot_ros.frames import rot_z
+from modrobot_ros.records import JointParams, JointType, PartParams, inertia_from_six, inertia_to_six
+from modrobot_ros.synthesis import FIXED, DHLink, DHModel, JointInfo, joint_name
+
+_JOINT_CODES = {JointType.REVOLUTE: JointParameters.REVOLUTE,
+                JointType.PRISMATIC: JointParameters.PRISMATIC}
+_JOINT_TYPES = {v: k for k, v in _JOINT_CODES.items()}
+_DH_CODES = {JointType.REVOLUTE.value: DHParameters.REVOLUTE,
+             JointType.PRISMATIC.value: DHParameters.PRISMATIC, FIXED: DHParameters.FIXED}
+_DH_TYPES = {v: k for k, v in _DH_CODES.items()}
+
+
+def part_to_msg(part: PartParams) -> PartParameters:
+    return PartParameters(a=part.a, alpha=part.alpha, p=part.p, n=part.n, delta=part.delta,
+                          mass=part.mass, com=[float(v) for v in part.com],
+                          inertia=list(inertia_to_six(part.inertia)))
+
+
+def joint_to_msg(joint: JointParams) -> JointParameters:
+    return JointParameters(joint_type=_JOINT_CODES[joint.joint_type], delta=joint.delta,
+                           friction=joint.friction, position_min=joint.position_min,
+                           position_max=joint.position_max, velocity_max=joint.velocity_max,
+                           effort_max=joint.effort_max)
+
+
+def chain_to_msg(chain: Chain, stamp) -> ModuleChain:
+    """The ModuleChain message of a complete chain."""
+    msg = ModuleChain()
+    msg.header.stamp = stamp
+    msg.configuration_id = chain.configuration_id
+    msg.source = chain.source
+    for m in chain.modules:
+        msg.modules.append(ModuleDescriptor(
+            uid=m.record.uid, type_name=m.record.type_name, parent=m.parent,
+            parent_connector=m.parent_connector, blob=bytes(m.blob),
+            proximal=part_to_msg(m.record.proximal), joint=joint_to_msg(m.record.joint),
+            distal=part_to_msg(m.record.distal)))
+    return msg
+
+
+def model_to_msg(dh: DHModel, configuration_id: str, stamp) -> RobotModel:
+    """The RobotModel message carrying everything needed to rebuild ``dh``."""
+    msg = RobotModel()
+    msg.header.stamp = stamp
+    msg.header.frame_id = "world"
+    msg.configuration_id = configuration_id
+    msg.joint_names = dh.joint_names
+    for j in dh.joints:
+        msg.joints.append(JointParameters(
+            joint_type=_JOINT_CODES[j.joint_type], delta=0.0, friction=j.friction,
+            position_min=j.position_min, position_max=j.position_max,
+            velocity_max=j.velocity_max, effort_max=j.effort_max))
+    for link in dh.links:
+        msg.dh.append(DHParameters(
+            a=link.a, alpha=link.alpha, p=link.p, n=link.n, gamma=link.gamma, phi=link.phi,
+            joint_type=_DH_CODES[link.joint_type], joint=link.joint, mass=link.mass,
+            com=[float(v) for v in link.com], inertia_com=list(inertia_to_six(link.inertia_com))))
+    msg.world2base = [float(v) for v in np.asarray(dh.world2base).reshape(16)]
+    msg.gravity = [float(v) for v in dh.gravity]
+    msg.module_uids = list(dh.module_uids)
+    return msg
+
+
+def _frozen(a) -> np.ndarray:
+    a = np.array(a, dtype=np.float64)
+    a.setflags(write=False)
+    return a
+
+
+def model_from_msg(msg: RobotModel) -> DHModel:
+    """Rebuild the :class:`DHModel` a RobotModel message describes.
+
+    :raises ModelError: if the message is inconsistent (sizes, codes, non-finite values).
+    """
+    n = len(msg.joints)
+    if len(msg.joint_names) != n or len(msg.dh) != n + 1:
+        raise ModelError(f"RobotModel has {len(msg.joint_names)} names, {n} joints and "
+                         f"{len(msg.dh)} D-H rows; expected N, N and N+1")
+    joints = []
+    for k, (name, j) in enumerate(zip(msg.joint_names, msg.joints)):
+        if j.joint_type not in _JOINT_TYPES:
+            raise ModelError(f"joint {name}: unknown joint type code {j.joint_type}")
+        joints.append(JointInfo(name=name, joint_type=_JOINT_TYPES[j.joint_type],
+                                module_uid=int(msg.module_uids[k]) if k < len(msg.module_uids)
+                                else 0,
+                                friction=j.friction, position_min=j.position_min,
+                                position_max=j.position_max, velocity_max=j.velocity_max,
+                                effort_max=j.effort_max))
+    links = []
+    for i, row in enumerate(msg.dh):
+        if row.joint_type not in _DH_TYPES:
+            raise ModelError(f"D-H row {i}: unknown joint type code {row.joint_type}")
+        if not -1 <= row.joint < n:
+            raise ModelError(f"D-H row {i}: joint index {row.joint} out of range")
+        values = [row.a, row.alpha, row.p, row.n, row.gamma, row.phi, row.mass,
+                  *row.com, *row.inertia_com]
+        if not np.all(np.isfinite(values)):
+            raise ModelError(f"D-H row {i} has non-finite values")
+        com = np.array(row.com, dtype=np.float64)
+        inertia_com = inertia_from_six(row.inertia_com)
+        inertia_origin = inertia_com + row.mass * (float(com @ com) * np.eye(3) - np.outer(com, com))
+        links.append(DHLink(a=row.a, alpha=row.alpha, p=row.p, n=row.n, gamma=row.gamma,
+                            joint_type=_DH_TYPES[row.joint_type], joint=row.joint, phi=row.phi,
+                            case="", mass=row.mass, com=_frozen(com),
+                            inertia_com=_frozen(inertia_com),
+                            inertia_origin=_frozen(inertia_origin)))
+    world2base = np.array(msg.world2base, dtype=np.float64).reshape(4, 4)
+    gravity = np.array(msg.gravity, dtype=np.float64)
+    if not (np.all(np.isfinite(world2base)) and np.all(np.isfinite(gravity))):
+        raise ModelError("RobotModel world2base and gravity must be finite")
+    return DHModel(links=tuple(links), joints=tuple(joints), world2base=_frozen(world2base),
+                   last2flange=_frozen(rot_z(-links[-1].phi)), gravity=_frozen(gravity),
+                   module_uids=tuple(int(u) for u in msg.module_uids))
+
+
+def pose_from_matrix(t: np.ndarray) -> Pose:
+    """A geometry_msgs/Pose from a 4×4 transform (quaternion x, y, z, w)."""
+    import pinocchio as pin
+
+    quat = pin.Quaternion(np.array(t[:3, :3]))
+    pose = Pose()
+    pose.position.x, pose.position.y, pose.position.z = (float(v) for v in t[:3, 3])
+    pose.orientation.x, pose.orientation.y = float(quat.x), float(quat.y)
+    pose.orientation.z, pose.orientation.w = float(quat.z), float(quat.w)
+    return pose
+
+
+__all__ = ["chain_to_msg", "model_to_msg", "model_from_msg", "pose_from_matrix", "joint_name"]

@@ -1,0 +1,192 @@
+"""modrobot_sim: the simulated module bus plus the simulated arm.
+
+It loads an assembly file and then plays two roles:
+
+* **the modules**: each virtual module answers discovery requests on
+  ``modrobot/bus/request`` and every ``heartbeat_period_s`` with its blob on
+  ``modrobot/bus/announce``, in bus order (the enable line gives positions);
+* **the arm**: :class:`~modrobot_ros.simulation.SimulatedArm` integrates the
+  true dynamics, applies the effort commands of ``effort_controller/commands``
+  (``std_msgs/Float64MultiArray``, model joint order; zero torque when none
+  arrived within ``command_timeout_ms``) and publishes ``joint_states`` at
+  ``rate_hz``. ``~/true_joint_states`` carries the noise-free state.
+
+Stamps are simulation time: the wall-clock start plus the simulated time, so
+a controller that uses stamps stays consistent even if the simulation lags.
+
+``~/command`` (``modrobot_msgs/SimCommand``) unplugs and plugs modules at
+runtime, corrupts and repairs blobs and resets the arm.
+"""
+
+from __future__ import annotations
+
+import time
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from rclpy.time import Time
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Empty, Float64MultiArray
+
+from modrobot_msgs.msg import ModuleAnnouncement
+from modrobot_msgs.srv import SimCommand
+from modrobot_ros.bus.topics import ANNOUNCE_QOS, ANNOUNCE_TOPIC, REQUEST_QOS, REQUEST_TOPIC
+from modrobot_ros.errors import ModRobotError
+from modrobot_ros.nodes.common import declare
+from modrobot_ros.yaml_paths import default_assembly_path
+from modrobot_ros.sim_bus import SimBus
+
+#: joint_states: reliable, shallow; a controller may subscribe best effort.
+STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST)
+#: Effort commands: only the newest matters.
+COMMAND_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                         history=HistoryPolicy.KEEP_LAST)
+
+
+class SimNode(Node):
+    """ROS adapter around :class:`modrobot_ros.sim_bus.SimBus`."""
+
+    def __init__(self) -> None:
+        super().__init__("modrobot_sim")
+        # Declare all parameters.
+        assembly = declare(self, "assembly", default_assembly_path(),
+                           "assembly YAML file to simulate (default: the paper's [b-a-b-a-c])")
+        rate_hz = declare(self, "rate_hz", 1000.0, "simulation and joint_states rate, Hz")
+        substep_us = declare(self, "substep_us", 100.0, "RK4 integration sub-step, µs")
+        timeout_ms = declare(self, "command_timeout_ms", 50.0,
+                             "apply zero torque when no command arrived for this long, ms")
+        sigma_q = declare(self, "sigma_q", 0.0, "std of measurement noise on q, rad or m")
+        sigma_dq = declare(self, "sigma_dq", 0.0, "std of measurement noise on dq, rad/s or m/s")
+        sigma_u = declare(self, "sigma_u", 0.0, "std of the input disturbance, N m or N")
+        seed = declare(self, "seed", 0, "seed of the noise generator")
+        heartbeat = declare(self, "heartbeat_period_s", 0.2,
+                            "period of the modules' heartbeat announcements, s")
+        prefix = declare(self, "topic_prefix", "modrobot", "prefix of the bus topics")
+        # Validate once, failing at start-up with the parameter's name.
+        for name, value in (("rate_hz", rate_hz), ("substep_us", substep_us),
+                            ("command_timeout_ms", timeout_ms), ("heartbeat_period_s", heartbeat)):
+            if not value > 0:
+                raise ValueError(f"parameter {name} (={value}) must be > 0")
+        self.sim = SimBus.from_file(assembly, substep=substep_us * 1e-6, sigma_q=sigma_q,
+                                    sigma_dq=sigma_dq, sigma_u=sigma_u, seed=seed)
+        self.dt = 1.0 / rate_hz
+        self.command_timeout = timeout_ms * 1e-3
+        self._last_command: np.ndarray | None = None
+        self._last_command_time = -np.inf
+        self._start_ns = self.get_clock().now().nanoseconds
+        self._steps = 0
+        p = prefix.rstrip("/") + "/" if prefix else ""
+        self._announce_pub = self.create_publisher(ModuleAnnouncement, p + ANNOUNCE_TOPIC,
+                                                   ANNOUNCE_QOS)
+        self.create_subscription(Empty, p + REQUEST_TOPIC, self._on_request, REQUEST_QOS)
+        self._state_pub = self.create_publisher(JointState, "joint_states", STATE_QOS)
+        self._true_pub = self.create_publisher(JointState, "~/true_joint_states", STATE_QOS)
+        self.create_subscription(Float64MultiArray, "effort_controller/commands",
+                                 self._on_command, COMMAND_QOS)
+        self.create_service(SimCommand, "~/command", self._on_sim_command)
+        self.create_timer(self.dt, self._step)
+        self.create_timer(heartbeat, self._announce)
+        self.get_logger().info(
+            f"simulating {self.sim.describe()} from {assembly} at {rate_hz:g} Hz "
+            f"(sub-step {substep_us:g} µs, noise σq={sigma_q:g} σdq={sigma_dq:g} σu={sigma_u:g})")
+        self._announce()
+
+    # --- the modules -------------------------------------------------------
+    def _on_request(self, _msg: Empty) -> None:
+        self._announce()
+
+    def _announce(self) -> None:
+        stamp = self.get_clock().now().to_msg()
+        for ann in self.sim.announcements():
+            self._announce_pub.publish(ModuleAnnouncement(
+                stamp=stamp, uid=ann.uid, position=ann.position, parent=ann.parent,
+                parent_connector=ann.parent_connector, has_successor=ann.has_successor,
+                blob=ann.blob))
+
+    # --- the arm -----------------------------------------------------------
+    def _on_command(self, msg: Float64MultiArray) -> None:
+        tau = np.asarray(msg.data, dtype=np.float64)
+        if tau.shape != (self.sim.nq,) or not np.all(np.isfinite(tau)):
+            self.get_logger().warn(
+                f"ignoring effort command with {tau.size} entries (need {self.sim.nq} finite "
+                f"values)", throttle_duration_sec=1.0)
+            return
+        self._last_command = tau
+        self._last_command_time = time.monotonic()
+
+    def _step(self) -> None:
+        if (self._last_command is not None
+                and time.monotonic() - self._last_command_time <= self.command_timeout):
+            tau = self._last_command
+        else:
+            tau = np.zeros(self.sim.nq)
+        try:
+            self.sim.arm.step(tau, self.dt)
+        except ModRobotError as err:
+            self.get_logger().error(f"simulation step failed, resetting the arm: {err}")
+            self.sim.arm.reset()
+        self._steps += 1
+        stamp = Time(nanoseconds=self._start_ns + int(round(self.sim.arm.time * 1e9))).to_msg()
+        q, dq = self.sim.arm.measure()
+        names = self.sim.joint_names
+        effort = self.sim.arm.tau_applied.tolist()
+        self._state_pub.publish(JointState(header=_header(stamp), name=names, position=q.tolist(),
+                                           velocity=dq.tolist(), effort=effort))
+        self._true_pub.publish(JointState(header=_header(stamp), name=names,
+                                          position=self.sim.arm.q.tolist(),
+                                          velocity=self.sim.arm.dq.tolist(), effort=effort))
+
+    # --- runtime changes ---------------------------------------------------
+    def _on_sim_command(self, request: SimCommand.Request, response: SimCommand.Response):
+        try:
+            if request.command == SimCommand.Request.UNPLUG_TAIL:
+                response.message = self.sim.unplug_tail()
+            elif request.command == SimCommand.Request.PLUG:
+                response.message = self.sim.plug(request.module_type, request.position,
+                                                 request.uid or None)
+            elif request.command == SimCommand.Request.CORRUPT_BLOB:
+                response.message = self.sim.corrupt(request.position)
+            elif request.command == SimCommand.Request.REPAIR_BLOB:
+                response.message = self.sim.repair(request.position)
+            elif request.command == SimCommand.Request.RESET:
+                self.sim.arm.reset()
+                response.message = "arm reset to rest at zero"
+            else:
+                raise ValueError(f"unknown command {request.command}")
+            response.success = True
+            self._last_command = None
+            self.get_logger().info(response.message)
+            self._announce()
+        except (ModRobotError, ValueError) as err:
+            response.success = False
+            response.message = str(err)
+            self.get_logger().error(f"sim command refused: {err}")
+        return response
+
+
+def _header(stamp):
+    from std_msgs.msg import Header
+
+    return Header(stamp=stamp, frame_id="")
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = SimNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
