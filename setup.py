@@ -10,6 +10,10 @@ PACKAGE = 'modrobot_ros'
 # Every executable of the package, as `name = module:function`. Add new nodes here.
 CONSOLE_SCRIPTS = [
     'modrobot_inspect = modrobot_ros.cli.inspect:main',
+    'modrobot_demo = modrobot_ros.cli.demo:main',
+    'modrobot_sim = modrobot_ros.nodes.sim:main',
+    'modrobot_discovery = modrobot_ros.nodes.discovery:main',
+    'modrobot_model = modrobot_ros.nodes.model:main',
 ]
 
 

@@ -132,7 +132,6 @@ class Evaluation:
 class _Seen:
     announcement: Announcement
     last_heard: float
-    first_heard: float
 
 
 @dataclass
@@ -162,14 +161,31 @@ class ChainAssembler:
 
     def add(self, announcement: Announcement, now: float) -> None:
         """Record one announcement heard at time ``now``."""
-        prev = self._seen.get(announcement.uid)
-        first = prev.first_heard if prev is not None and prev.announcement == announcement else now
-        self._seen[announcement.uid] = _Seen(announcement, now, first)
+        self._seen[announcement.uid] = _Seen(announcement, now)
 
     def expire(self, now: float) -> list[Announcement]:
         """Drop modules not heard for ``heartbeat_timeout``; return what was dropped."""
         gone = [uid for uid, s in self._seen.items() if now - s.last_heard > self.heartbeat_timeout]
         return [self._seen.pop(uid).announcement for uid in gone]
+
+    def _drop_beyond_end(self) -> None:
+        """Forget modules the enable line says are gone.
+
+        When a module reports no successor, anything heard at a later position
+        *before* that report has been unplugged: drop it now instead of
+        waiting for its heartbeat to time out, so a removed tail is noticed at
+        once (the controller holds without a model for milliseconds, not a
+        heartbeat timeout).
+        """
+        ends = [s for s in self._seen.values() if not s.announcement.has_successor]
+        if not ends:
+            return
+        end = min(ends, key=lambda s: s.announcement.position)
+        stale = [uid for uid, s in self._seen.items()
+                 if s.announcement.position > end.announcement.position
+                 and s.last_heard < end.last_heard]
+        for uid in stale:
+            del self._seen[uid]
 
     def _decode(self, blob: bytes) -> ModuleRecord | BlobError:
         # Blobs repeat with every heartbeat: decode each distinct blob once.
@@ -185,6 +201,7 @@ class ChainAssembler:
     def evaluate(self, now: float) -> Evaluation:
         """The current verdict: scanning, complete (with the chain) or fault (with reasons)."""
         self.expire(now)
+        self._drop_beyond_end()
         seen = [s.announcement for s in self._seen.values()]
         count = len(seen)
         if not seen:

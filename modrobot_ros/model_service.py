@@ -1,0 +1,95 @@
+"""What modrobot_model serves, as plain Python: blobs → validated model → answers.
+
+:func:`build_served_model` is the whole synthesis pipeline of a discovered
+chain: decode every blob (the raw blobs are the source of truth), build the
+:class:`~modrobot_ros.assembly.Assembly`, synthesise, build the Pinocchio
+model and the URDF. It either returns a complete :class:`ServedModel` or
+raises; there is no half-built model.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import Sequence
+
+import numpy as np
+
+from modrobot_ros import codec
+from modrobot_ros.assembly import Assembly
+from modrobot_ros.errors import ModelError
+from modrobot_ros.model import RobotModel
+from modrobot_ros.synthesis import synthesize
+from modrobot_ros.urdf import to_urdf
+
+
+@dataclass(frozen=True)
+class ServedModel:
+    """A synthesised configuration and its URDF."""
+
+    configuration_id: str
+    robot: RobotModel
+    urdf: str
+    synthesis_ms: float
+
+    def dh_table_text(self) -> str:
+        """The D-H table as aligned text, for logs."""
+        rows = ["  link  type       a [m]      alpha [rad]  p [m]      n [m]      gamma [rad]  "
+                "mass [kg]"]
+        for i, link in enumerate(self.robot.dh.links, start=1):
+            rows.append(f"  {i:<4}  {link.joint_type:<9}  {link.a:+.5f}  {link.alpha:+.5f}     "
+                        f"{link.p:+.5f}  {link.n:+.5f}  {link.gamma:+.5f}     {link.mass:.4f}")
+        return "\n".join(rows)
+
+    def _vector(self, values: Sequence[float], name: str, *, empty_is_zero: bool) -> np.ndarray:
+        if empty_is_zero and len(values) == 0:
+            return np.zeros(self.robot.nq)
+        return self.robot.dh.check_q(np.asarray(values, dtype=np.float64), name)
+
+    def dynamics(self, q: Sequence[float], dq: Sequence[float], ddq: Sequence[float]) -> dict:
+        """τ, g, M (row-major) and C q̇ at one state; empty dq/ddq mean zero.
+
+        :raises ModelError: naming the vector that has the wrong size or is not finite.
+        """
+        q_ = self._vector(q, "q", empty_is_zero=False)
+        dq_ = self._vector(dq, "dq", empty_is_zero=True)
+        ddq_ = self._vector(ddq, "ddq", empty_is_zero=True)
+        data = self.robot.create_data()
+        return {"tau": self.robot.inverse_dynamics(q_, dq_, ddq_, data=data).tolist(),
+                "gravity": self.robot.gravity(q_, data=data).tolist(),
+                "mass_matrix": self.robot.mass_matrix(q_, data=data).reshape(-1).tolist(),
+                "coriolis": self.robot.coriolis(q_, dq_, data=data).tolist()}
+
+    def kinematics(self, q: Sequence[float]) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
+        """(world2flange, D-H frames 0..N+1, 6×N flange Jacobian) at ``q``."""
+        q_ = self._vector(q, "q", empty_is_zero=False)
+        data = self.robot.create_data()
+        flange, frames = self.robot.forward_kinematics(q_, data=data)
+        return flange, frames, self.robot.jacobian(q_, data=data)
+
+
+def build_served_model(blobs: Sequence[bytes], parents: Sequence[int], *, configuration_id: str,
+                       world2base: np.ndarray | None = None,
+                       gravity: np.ndarray | None = None) -> ServedModel:
+    """Decode, validate and synthesise one discovered configuration.
+
+    :param blobs: the modules' raw blobs, base first.
+    :param parents: each module's parent index (-1 for the base).
+    :raises BlobError: if a blob is malformed.
+    :raises AssemblyError: if the modules do not form a valid chain.
+    :raises ModelError: if the chain is empty.
+    """
+    if not blobs:
+        raise ModelError("the chain has no modules")
+    start = time.perf_counter()
+    records = tuple(codec.decode(b) for b in blobs)
+    kwargs = {}
+    if world2base is not None:
+        kwargs["world2base"] = world2base
+    if gravity is not None:
+        kwargs["gravity"] = gravity
+    assembly = Assembly(modules=records, parents=tuple(parents), **kwargs)
+    robot = RobotModel(synthesize(assembly))
+    urdf = to_urdf(robot.dh)
+    return ServedModel(configuration_id=configuration_id, robot=robot, urdf=urdf,
+                       synthesis_ms=(time.perf_counter() - start) * 1e3)

@@ -1,0 +1,132 @@
+"""modrobot_model: synthesise the discovered chain and serve its model.
+
+Subscribes to ``modrobot/chain``; for each new configuration it decodes the
+blobs (the raw blobs are the source of truth, not the decoded copies in the
+message), synthesises the extended D-H model and its dynamics, and publishes
+
+* ``modrobot/model`` (modrobot_msgs/RobotModel, transient local), and
+* ``robot_description`` (std_msgs/String with the URDF, transient local, as
+  robot_state_publisher expects),
+
+and logs the D-H table. It serves ``~/compute_dynamics`` (q, q̇, q̈ → τ, g, M,
+C q̇) and ``~/forward_kinematics`` (q → flange pose, D-H frames, Jacobian).
+
+The base mounting and gravity are not stored in any module: they are the
+parameters ``base_xyz``, ``base_rpy`` (URDF roll-pitch-yaw) and ``gravity``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import rclpy
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from std_msgs.msg import String
+
+from modrobot_msgs.msg import ModuleChain
+from modrobot_msgs.msg import RobotModel as RobotModelMsg
+from modrobot_msgs.srv import ComputeDynamics, ForwardKinematics
+from modrobot_ros.errors import ModRobotError
+from modrobot_ros.library import parse_base
+from modrobot_ros.model_service import ServedModel, build_served_model
+from modrobot_ros.nodes.common import LATCHED_QOS, declare
+from modrobot_ros.nodes.conversions import model_to_msg, pose_from_matrix
+
+
+class ModelNode(Node):
+    """ROS adapter: chain → synthesis → model, URDF and services."""
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("modrobot_model", **kwargs)
+        # Declare all parameters.
+        base_xyz = declare(self, "base_xyz", [0.0, 0.0, 0.0],
+                           "position of the first module's input frame in the world, m")
+        base_rpy = declare(self, "base_rpy", [0.0, 0.0, 0.0],
+                           "orientation of the first module's input frame, roll pitch yaw, rad")
+        gravity = declare(self, "gravity", [0.0, 0.0, -9.81], "gravity in the world frame, m/s^2")
+        try:
+            self.world2base = parse_base({"xyz": list(base_xyz), "rpy": list(base_rpy)})
+        except ModRobotError as err:
+            raise ValueError(f"parameters base_xyz/base_rpy: {err}") from err
+        self.gravity = np.asarray(gravity, dtype=np.float64)
+        if self.gravity.shape != (3,) or not np.all(np.isfinite(self.gravity)):
+            raise ValueError(f"parameter gravity (={list(gravity)}) must be three finite numbers")
+        self.served: ServedModel | None = None
+        self._model_pub = self.create_publisher(RobotModelMsg, "modrobot/model", LATCHED_QOS)
+        self._urdf_pub = self.create_publisher(String, "robot_description", LATCHED_QOS)
+        self.create_subscription(ModuleChain, "modrobot/chain", self._on_chain, LATCHED_QOS)
+        self.create_service(ComputeDynamics, "~/compute_dynamics", self._on_dynamics)
+        self.create_service(ForwardKinematics, "~/forward_kinematics", self._on_fk)
+        self.get_logger().info("waiting for a chain on modrobot/chain")
+
+    def _on_chain(self, msg: ModuleChain) -> None:
+        if self.served is not None and msg.configuration_id == self.served.configuration_id:
+            return
+        try:
+            served = build_served_model([bytes(m.blob) for m in msg.modules],
+                                        [int(m.parent) for m in msg.modules],
+                                        configuration_id=msg.configuration_id,
+                                        world2base=self.world2base, gravity=self.gravity)
+        except ModRobotError as err:
+            # Keep no model rather than a stale one: the old chain is gone.
+            self.served = None
+            self.get_logger().error(
+                f"cannot synthesise configuration {msg.configuration_id}: {err}; no model served")
+            return
+        self.served = served
+        stamp = self.get_clock().now().to_msg()
+        self._model_pub.publish(model_to_msg(served.robot.dh, served.configuration_id, stamp))
+        self._urdf_pub.publish(String(data=served.urdf))
+        self.get_logger().info(
+            f"configuration {served.configuration_id}: {served.robot.nq} joints, "
+            f"synthesised in {served.synthesis_ms:.2f} ms\n{served.dh_table_text()}")
+
+    def _on_dynamics(self, request: ComputeDynamics.Request, response: ComputeDynamics.Response):
+        served = self.served
+        if served is None:
+            response.success, response.message = False, "no model yet: no complete chain received"
+            return response
+        try:
+            result = served.dynamics(request.q, request.dq, request.ddq)
+        except ModRobotError as err:
+            response.success, response.message = False, str(err)
+            return response
+        response.success, response.configuration_id = True, served.configuration_id
+        response.tau, response.gravity = result["tau"], result["gravity"]
+        response.mass_matrix, response.coriolis = result["mass_matrix"], result["coriolis"]
+        return response
+
+    def _on_fk(self, request: ForwardKinematics.Request, response: ForwardKinematics.Response):
+        served = self.served
+        if served is None:
+            response.success, response.message = False, "no model yet: no complete chain received"
+            return response
+        try:
+            flange, frames, jacobian = served.kinematics(request.q)
+        except ModRobotError as err:
+            response.success, response.message = False, str(err)
+            return response
+        response.success, response.configuration_id = True, served.configuration_id
+        response.flange = pose_from_matrix(flange)
+        response.frame_names = [f"dh_{i}" for i in range(len(frames))]
+        response.frames = [pose_from_matrix(t) for t in frames]
+        response.jacobian = jacobian.reshape(-1).tolist()
+        return response
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ModelNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
