@@ -14,7 +14,7 @@ SHELL := bash
 IN_ENV := . scripts/env.sh;
 
 # The demo command; `make demo ARGS=...` appends ARGS. Lead: change this one line.
-DEMO_CMD := modrobot_inspect config/assemblies/paper_babac.yaml --q=0.2,0.4,0.6,0.8,0.1
+DEMO_CMD := modrobot_demo
 
 .PHONY: setup demo test bench clean
 

@@ -109,7 +109,11 @@ class RobotModel:
         self.friction = np.array(dh.friction)
         self.friction.setflags(write=False)
         self.flange_id = self.pin_model.getFrameId(FLANGE_FRAME)
-        self._data = self.pin_model.createData()
+        self._frame_ids = [self.pin_model.getFrameId(f"dh_{i}") for i in range(dh.nq + 2)]
+        # The default workspace is made on first use: pinocchio.Data holds 6×N
+        # matrices per joint, so allocating it costs O(N²) and dominates the
+        # build of a long chain (bench/bench_synthesis.py).
+        self._data: pin.Data | None = None
 
     @property
     def nq(self) -> int:
@@ -124,7 +128,11 @@ class RobotModel:
         return self.pin_model.createData()
 
     def _ws(self, data: pin.Data | None) -> pin.Data:
-        return self._data if data is None else data
+        if data is not None:
+            return data
+        if self._data is None:
+            self._data = self.pin_model.createData()
+        return self._data
 
     def forward_kinematics(self, q: np.ndarray, *, data: pin.Data | None = None
                            ) -> tuple[np.ndarray, list[np.ndarray]]:
@@ -135,8 +143,7 @@ class RobotModel:
         q = self.dh.check_q(q)
         d = self._ws(data)
         pin.framesForwardKinematics(self.pin_model, d, q)
-        frames = [d.oMf[self.pin_model.getFrameId(f"dh_{i}")].homogeneous
-                  for i in range(self.nq + 2)]
+        frames = [d.oMf[i].homogeneous for i in self._frame_ids]
         return d.oMf[self.flange_id].homogeneous, frames
 
     def flange(self, q: np.ndarray, *, data: pin.Data | None = None) -> np.ndarray:

@@ -1,0 +1,98 @@
+"""Synthesis cost and inverse-dynamics cost: blobs → model, NE_mod vs Pinocchio.
+
+Questions:
+1. How long does blobs → validated records → D-H synthesis → Pinocchio model
+   take for 1, 7, 25 and 100 modules, and does it grow linearly? (target:
+   7 modules under 5 ms; the per-module cost roughly constant)
+2. How does the numpy NE_mod compare with Pinocchio's rnea on the same
+   model? (ratio, Pinocchio = 1)
+
+Inputs come from a fixed seed; every measurement is the median of repeated
+timings after a warm-up, and the candidates are interleaved in one process so
+machine noise hits them alike. Run: ``make bench`` or
+``. scripts/env.sh && python bench/bench_synthesis.py``.
+"""
+
+from __future__ import annotations
+
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent.parent / "test"))
+
+from modrobot_ros import codec, newton_euler  # noqa: E402
+from modrobot_ros.model import RobotModel  # noqa: E402
+from modrobot_ros.model_service import build_served_model  # noqa: E402
+from modrobot_ros.synthesis import synthesize  # noqa: E402
+from random_modules import random_chain, random_state  # noqa: E402
+
+SIZES = (1, 7, 25, 100)
+REPEATS = 30
+
+
+def median_time(fn, repeats: int) -> float:
+    samples = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        samples.append(time.perf_counter() - t0)
+    return statistics.median(samples)
+
+
+def main() -> None:
+    rng = np.random.default_rng(2026)
+    chains = {n: random_chain(rng, n, random_mount=False) for n in SIZES}
+    blobs = {n: [codec.encode(m) for m in chains[n].modules] for n in SIZES}
+    parents = {n: list(chains[n].parents) for n in SIZES}
+    for n in SIZES:  # warm-up
+        build_served_model(blobs[n], parents[n], configuration_id="bench")
+
+    print("1. synthesis: blobs -> validated records -> D-H -> Pinocchio model (+URDF)")
+    print(f"{'modules':>8} {'decode ms':>10} {'synth ms':>9} {'pinocchio ms':>13} "
+          f"{'total ms':>9} {'ms/module':>10} {'per-module vs 7':>16} {'pin.Data ms':>12}")
+    results = {}
+    for n in SIZES:
+        records = [codec.decode(b) for b in blobs[n]]
+        decode = median_time(lambda: [codec.decode(b) for b in blobs[n]], REPEATS)
+        synth = median_time(lambda: synthesize(chains[n]), REPEATS)
+        dh = synthesize(chains[n])
+        pin_build = median_time(lambda: RobotModel(dh), REPEATS)
+        pin_model = RobotModel(dh).pin_model
+        workspace = median_time(pin_model.createData, max(3, REPEATS // 5))
+        total = median_time(lambda: build_served_model(blobs[n], parents[n],
+                                                        configuration_id="bench"), REPEATS)
+        results[n] = total
+        del records
+        print(f"{n:>8} {decode * 1e3:>10.3f} {synth * 1e3:>9.3f} {pin_build * 1e3:>13.3f} "
+              f"{total * 1e3:>9.3f} {total / n * 1e3:>10.4f} "
+              f"{(total / n) / (results.get(7, total) / 7) if 7 in results else float('nan'):>16.2f}"
+              f" {workspace * 1e3:>12.3f}")
+    per7 = results[7] / 7
+    print("   per-module cost ratio to the 7-module run: " + ", ".join(
+        f"{n}: {(results[n] / n) / per7:.2f}" for n in SIZES))
+    print(f"   7 modules: {results[7] * 1e3:.2f} ms (target < 5 ms): "
+          f"{'met' if results[7] < 5e-3 else 'NOT met'}")
+    print("   pin.Data (the computation workspace, made once on first use) is not part of the"
+          " synthesis: Pinocchio allocates 6xN matrices per joint, O(N^2).")
+
+    print("\n2. inverse dynamics: numpy NE_mod vs Pinocchio rnea (same model, same state)")
+    print(f"{'modules':>8} {'pinocchio us':>13} {'numpy NE us':>12} {'ratio NE/pin':>13}")
+    for n in SIZES:
+        robot = RobotModel(synthesize(chains[n]))
+        data = robot.create_data()
+        q, dq, ddq = random_state(rng, chains[n])
+        pin_samples, ne_samples = [], []
+        for _ in range(5):  # interleave the two candidates
+            pin_samples.append(median_time(lambda: robot.inverse_dynamics(q, dq, ddq, data=data),
+                                           200))
+            ne_samples.append(median_time(lambda: newton_euler.rnea(robot.dh, q, dq, ddq), 20))
+        t_pin, t_ne = statistics.median(pin_samples), statistics.median(ne_samples)
+        print(f"{n:>8} {t_pin * 1e6:>13.2f} {t_ne * 1e6:>12.1f} {t_ne / t_pin:>13.1f}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,306 @@
+"""modrobot_demo: the whole plug-and-play story on the simulated module bus.
+
+Usage::
+
+    modrobot_demo [--out DIR] [--domain-id N] [--skip-library]
+
+For each run it starts ``modrobot_sim``, ``modrobot_discovery``,
+``modrobot_model`` and ``modrobot_controller`` as separate processes on their
+own ROS domain, waits until the arm is discovered and the controller holds
+it, sends the Section IV goal (a quintic from 0 to q_f = [0.2, 0.4, 0.6, 0.8,
+0.1] in 1 s) and records 2 s of the true joint states and the controller's
+reference. The runs:
+
+1. through ROS at 1 kHz, computed torque, no noise;
+2. through ROS at 1 kHz, computed torque, the paper's noise (σ 0.03 on q and
+   q̇, 0.3 on u);
+3. through ROS at 1 kHz, PD+g with the paper's Kp and a Kd the stability
+   check accepts (the paper's Kd = 30 is refused; the refusal is printed);
+4. the same motion in the library with the paper's exact gains and the
+   control law evaluated at 20 kHz, as the paper's continuous-time
+   simulation did, both laws, with and without noise.
+
+It writes ``DIR/results.json`` (one entry per run), ``DIR/tracking.png`` (a
+plot like the paper's Fig. 7/8) and the nodes' logs under ``DIR/logs/``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+
+from modrobot_msgs.msg import ControllerState
+from modrobot_msgs.msg import RobotModel as RobotModelMsg
+from modrobot_msgs.srv import MoveTo
+from modrobot_ros import control, experiments
+from modrobot_ros.experiments import Run
+from modrobot_ros.model import RobotModel
+from modrobot_ros.nodes.common import LATCHED_QOS
+from modrobot_ros.nodes.conversions import model_from_msg
+from modrobot_ros.report import comparison_notes, format_table, plot_runs
+
+RECORD_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
+                        history=HistoryPolicy.KEEP_LAST)
+NODES = ("sim", "discovery", "model", "controller")
+
+
+def say(text: str) -> None:
+    print(text, flush=True)
+
+
+class Suite:
+    """The four node processes of one run, on one ROS domain."""
+
+    def __init__(self, domain_id: int, log_dir: Path, tag: str,
+                 params: dict[str, dict[str, object]]) -> None:
+        env = dict(os.environ, ROS_DOMAIN_ID=str(domain_id))
+        self.procs: list[subprocess.Popen] = []
+        self.logs = []
+        for node in NODES:
+            args = [sys.executable, "-m", f"modrobot_ros.nodes.{node}", "--ros-args"]
+            for key, value in params.get(node, {}).items():
+                args += ["-p", f"{key}:={_param_text(value)}"]
+            log = open(log_dir / f"{tag}_{node}.log", "w")
+            self.logs.append(log)
+            self.procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT))
+
+    def check_alive(self) -> None:
+        for node, proc in zip(NODES, self.procs):
+            if proc.poll() is not None:
+                raise RuntimeError(f"modrobot_{node} exited with code {proc.returncode}; "
+                                   f"see {self.logs[NODES.index(node)].name}")
+
+    def stop(self) -> None:
+        for proc in self.procs:
+            if proc.poll() is None:
+                proc.send_signal(signal.SIGINT)
+        deadline = time.monotonic() + 5.0
+        for proc in self.procs:
+            try:
+                proc.wait(timeout=max(0.1, deadline - time.monotonic()))
+            except subprocess.TimeoutExpired:
+                proc.kill()
+                proc.wait()
+        for log in self.logs:
+            log.close()
+
+
+def _param_text(value: object) -> str:
+    if isinstance(value, (list, tuple)):
+        return "[" + ",".join(_param_text(v) for v in value) + "]"
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, float):
+        return repr(value)
+    return str(value)
+
+
+class Recorder(Node):
+    """Watches the suite: model, controller state and the simulator's true joint states."""
+
+    def __init__(self, context: Context) -> None:
+        super().__init__("modrobot_demo", context=context)
+        self.model: RobotModelMsg | None = None
+        self.state: ControllerState | None = None
+        self.recording = False
+        self.truth: dict[int, np.ndarray] = {}
+        self.refs: dict[int, tuple[np.ndarray, float]] = {}
+        self.create_subscription(RobotModelMsg, "modrobot/model", self._on_model, LATCHED_QOS)
+        self.create_subscription(ControllerState, "modrobot_controller/state", self._on_state,
+                                 RECORD_QOS)
+        self.create_subscription(JointState, "modrobot_sim/true_joint_states", self._on_truth,
+                                 RECORD_QOS)
+        self.move_to = self.create_client(MoveTo, "modrobot_controller/move_to")
+
+    def _on_model(self, msg: RobotModelMsg) -> None:
+        self.model = msg
+
+    def _on_state(self, msg: ControllerState) -> None:
+        self.state = msg
+        if self.recording and msg.state == ControllerState.TRACKING:
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            self.refs[stamp] = (np.array(msg.q_ref), msg.reference_time)
+
+    def _on_truth(self, msg: JointState) -> None:
+        if self.recording:
+            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+            self.truth[stamp] = np.array(msg.position)
+
+
+def spin_until(executor, predicate, timeout: float, suite: Suite | None = None) -> bool:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return True
+        executor.spin_once(timeout_sec=0.02)
+        if suite is not None:
+            suite.check_alive()
+    return predicate()
+
+
+def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Sequence[float],
+            domain_id: int, log_dir: Path, tag: str) -> Run:
+    """One run through ROS: start the suite, discover, move, record 2 s."""
+    sigma_n = experiments.PAPER_SIGMA_N if noise else 0.0
+    sigma_u = experiments.PAPER_SIGMA_U if noise else 0.0
+    params = {
+        "sim": {"sigma_q": sigma_n, "sigma_dq": sigma_n, "sigma_u": sigma_u, "seed": 1},
+        "controller": {"control_law": law, "kp": [float(v) for v in kp],
+                       "kd": [float(v) for v in kd]},
+    }
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    suite = Suite(domain_id, log_dir, tag, params)
+    recorder = Recorder(ctx)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(recorder)
+    try:
+        t0 = time.monotonic()
+        say(f"  {label}: starting modrobot_sim, _discovery, _model, _controller (domain "
+            f"{domain_id})")
+        if not spin_until(executor, lambda: recorder.model is not None, 30.0, suite):
+            raise RuntimeError("no model was published within 30 s; see the logs in "
+                               f"{log_dir}")
+        model = recorder.model
+        say(f"  {label}: discovered {len(model.joint_names)} modules, configuration "
+            f"{model.configuration_id}, model after {time.monotonic() - t0:.1f} s")
+
+        def holding() -> bool:
+            s = recorder.state
+            return (s is not None and s.configuration_id == model.configuration_id
+                    and s.state in (ControllerState.HOLDING, ControllerState.TRACKING))
+
+        if not spin_until(executor, holding, 20.0, suite):
+            msg = recorder.state.message if recorder.state is not None else "no state"
+            raise RuntimeError(f"the controller did not hold the arm: {msg}")
+        say(f"  {label}: controller holds the arm ({recorder.state.law}); sending the Section IV "
+            f"goal")
+        recorder.move_to.wait_for_service(timeout_sec=10.0)
+        recorder.recording = True
+        future = recorder.move_to.call_async(MoveTo.Request(
+            positions=list(experiments.Q_FINAL), duration=experiments.T_MOTION))
+        if not spin_until(executor, future.done, 10.0, suite) or not future.result().success:
+            why = future.result().message if future.done() else "no answer"
+            raise RuntimeError(f"move_to was refused: {why}")
+
+        def recorded() -> bool:
+            return any(t >= experiments.T_RECORD for _, t in recorder.refs.values())
+
+        next_report = 0.5
+        deadline = time.monotonic() + 60.0
+        while not recorded() and time.monotonic() < deadline:
+            executor.spin_once(timeout_sec=0.02)
+            suite.check_alive()
+            latest = max((t for _, t in recorder.refs.values()), default=0.0)
+            if latest >= next_report:
+                say(f"  {label}: t = {latest:.1f} s, error norm {recorder.state.error_norm:.4f}")
+                next_report += 0.5
+        recorder.recording = False
+        if not recorded():
+            raise RuntimeError("the motion was not recorded within 60 s")
+    finally:
+        executor.remove_node(recorder)
+        recorder.destroy_node()
+        executor.shutdown()
+        suite.stop()
+        rclpy.try_shutdown(context=ctx)
+    return _join(recorder, law, noise)
+
+
+def _join(recorder: Recorder, law: str, noise: bool) -> Run:
+    """Pair the reference (controller state) with the true state of the same stamp."""
+    stamps = sorted(s for s in recorder.refs if s in recorder.truth)
+    rows = [(recorder.refs[s][1], recorder.refs[s][0], recorder.truth[s]) for s in stamps
+            if recorder.refs[s][1] <= experiments.T_RECORD + 1e-9]
+    t = np.array([r[0] for r in rows])
+    return Run(law=law, noise=noise, rate_hz=1000.0, through_ros=True, t=t,
+               q_r=np.array([r[1] for r in rows]), q=np.array([r[2] for r in rows]))
+
+
+def library_runs(robot: RobotModel) -> list[Run]:
+    """Section IV with the paper's exact gains, control law at 20 kHz, in-process."""
+    kp = np.full(robot.nq, experiments.PAPER_KP)
+    kd = np.full(robot.nq, experiments.PAPER_KD)
+    runs = []
+    for law in ("computed_torque", "pd_gravity"):
+        for noise in (False, True):
+            say(f"  library: {law}, {'with' if noise else 'no'} noise, 20 kHz control")
+            runs.append(experiments.run_section_iv(robot, robot, law, kp=kp, kd=kd,
+                                                   control_dt=50e-6, noise=noise, seed=1))
+    return runs
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(prog="modrobot_demo", description=__doc__.split("\n")[0])
+    parser.add_argument("--out", default="demo_out", help="output directory (default demo_out/)")
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="ROS domain of the demo's nodes (default: 101..200 from the pid)")
+    parser.add_argument("--skip-library", action="store_true",
+                        help="skip the in-library 20 kHz runs (about 20 s)")
+    args = parser.parse_args(argv)
+    out = Path(args.out)
+    log_dir = out / "logs"
+    log_dir.mkdir(parents=True, exist_ok=True)
+    domain = args.domain_id if args.domain_id is not None else 101 + os.getpid() % 100
+
+    # The controller's own check, run here on the same synthesised model, picks
+    # the PD+g damping and explains why the paper's Kd is refused at 1 kHz.
+    from modrobot_ros.library import load_assembly
+    from modrobot_ros.synthesis import synthesize
+    from modrobot_ros.yaml_paths import default_assembly_path
+
+    robot = RobotModel(synthesize(load_assembly(default_assembly_path())))
+    q0 = np.zeros(robot.nq)
+    kp = np.full(robot.nq, experiments.PAPER_KP)
+    kd_paper = np.full(robot.nq, experiments.PAPER_KD)
+    refusal = control.check_gains(robot, q0, "pd_gravity", kp, kd_paper, 1e-3)
+    kd_pd = control.limit_gains(robot, q0, "pd_gravity", kp, kd_paper, 1e-3)
+    say("modrobot_demo: the [b-a-b-a-c] arm of Giusti & Althoff 2015 on the simulated module bus")
+    say(f"  the paper's PD+g gains at 1 kHz: {refusal.message}")
+    say(f"  PD+g through ROS uses Kp = 250 and Kd = {np.round(kd_pd, 3).tolist()}")
+
+    runs: list[Run] = []
+    plan = [("run 1/3 computed torque", "computed_torque", False, kp, kd_paper),
+            ("run 2/3 computed torque + noise", "computed_torque", True, kp, kd_paper),
+            ("run 3/3 PD+g", "pd_gravity", False, kp, kd_pd)]
+    try:
+        for k, (label, law, noise, kp_run, kd_run) in enumerate(plan):
+            runs.append(ros_run(label, law, noise=noise, kp=kp_run, kd=kd_run, domain_id=domain,
+                                log_dir=log_dir, tag=f"run{k + 1}"))
+            m = runs[-1].metrics()
+            say(f"  {label}: max error during motion {m['max_error_motion']:.4f}, "
+                f"at 1 s {m['error_at_1s']:.4f}, at 2 s {m['error_at_2s']:.5f}")
+        if not args.skip_library:
+            runs.extend(library_runs(robot))
+    except RuntimeError as err:
+        say(f"modrobot_demo: FAILED: {err}")
+        return 1
+    results = [r.metrics() for r in runs]
+    (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
+    plot_runs(runs, out / "tracking.png")
+    say("")
+    say(format_table(results))
+    say("")
+    for note in comparison_notes(results):
+        say(f"* {note}")
+    say(f"\nwrote {out / 'results.json'}, {out / 'tracking.png'} and node logs in {log_dir}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,99 @@
+"""Tables, plain-language comparisons and plots of Section IV runs (plain Python).
+
+Giusti & Althoff 2015, Sec. IV and Figs. 7–8, claim that computed torque tracks
+better than PD with gravity compensation on the [b-a-b-a-c] arm, with noise.
+:func:`comparison_notes` states, from the measured numbers alone, where our
+runs agree with that claim and where they do not.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Sequence
+
+import numpy as np
+
+from modrobot_ros.experiments import Q_FINAL, Run
+
+_LAW_NAMES = {"computed_torque": "computed torque", "pd_gravity": "PD+g"}
+
+
+def _label(entry: dict) -> str:
+    where = "ROS" if entry["through_ros"] else "library"
+    noise = "noise" if entry["noise"] else "no noise"
+    return f"{_LAW_NAMES[entry['law']]}, {noise}, {where} {entry['rate_hz'] / 1000:g} kHz"
+
+
+def format_table(results: Sequence[dict]) -> str:
+    """The results as an aligned text table (error norms of q_r - q)."""
+    header = f"{'run':<44} {'max |e| motion':>15} {'|e| at 1 s':>11} {'|e| at 2 s':>11}"
+    lines = [header, "-" * len(header)]
+    for r in results:
+        lines.append(f"{_label(r):<44} {r['max_error_motion']:>15.5f} {r['error_at_1s']:>11.5f} "
+                     f"{r['error_at_2s']:>11.5f}")
+    return "\n".join(lines)
+
+
+def _find(results: Sequence[dict], law: str, noise: bool, ros: bool) -> dict | None:
+    for r in results:
+        if r["law"] == law and r["noise"] == noise and r["through_ros"] == ros:
+            return r
+    return None
+
+
+def comparison_notes(results: Sequence[dict]) -> list[str]:
+    """Plain statements of where the measured numbers agree with the paper and where not."""
+    notes = ["The paper's PD+g gains (Kp = 250, Kd = 30) are unstable in a 1 kHz sampled loop on "
+             "these light modules (Kd·dt/M ≈ 30 ≫ 2), so the ROS PD+g run uses a smaller Kd "
+             "chosen by the stability check; the paper's figures correspond to a "
+             "continuous-time controller, approximated here by the 20 kHz library runs."]
+    for ros in (True, False):
+        ct = _find(results, "computed_torque", True, ros)
+        pd = _find(results, "pd_gravity", True, ros)
+        where = "through ROS" if ros else "in the library"
+        if ct is None or pd is None:
+            continue
+        if ct["max_error_motion"] > pd["max_error_motion"]:
+            notes.append(
+                f"With the paper's noise {where}, computed torque tracks WORSE than PD+g "
+                f"(max error {ct['max_error_motion']:.4f} vs {pd['max_error_motion']:.4f}), "
+                f"contrary to the paper's Figs. 7-8: computed torque's stiffness against an "
+                f"input disturbance is M(q)·Kp, tiny for links of ~1e-3 kg·m², while PD+g's is Kp.")
+        else:
+            notes.append(
+                f"With the paper's noise {where}, computed torque tracks better than PD+g "
+                f"(max error {ct['max_error_motion']:.4f} vs {pd['max_error_motion']:.4f}), "
+                f"as the paper claims.")
+    ct = _find(results, "computed_torque", False, True)
+    if ct is not None:
+        notes.append(f"Without noise, computed torque through ROS at 1 kHz tracks to a maximum "
+                     f"error norm of {ct['max_error_motion']:.4f} during the motion and "
+                     f"{ct['error_at_2s']:.2e} at 2 s.")
+    return notes
+
+
+def plot_runs(runs: Sequence[Run], path: Path) -> None:
+    """Errors as fractions of the final positions (as in the paper's Figs. 7-8) and norms."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    qf = np.asarray(Q_FINAL)
+    fig, axes = plt.subplots(len(runs), 2, figsize=(12, 2.4 * len(runs)), squeeze=False)
+    for row, run in zip(axes, runs):
+        title = _label(run.metrics())
+        for j in range(run.q.shape[1]):
+            row[0].plot(run.t, (run.q_r[:, j] - run.q[:, j]) / qf[j], label=f"e{j + 1}/qf{j + 1}")
+        row[0].set_title(f"{title}: joint errors / final positions", fontsize=9)
+        row[0].set_xlim(0, run.t[-1] if len(run.t) else 2.0)
+        row[0].grid(True, alpha=0.3)
+        row[1].plot(run.t, run.error_norm, color="k")
+        row[1].set_title(f"{title}: ||q_r - q||", fontsize=9)
+        row[1].grid(True, alpha=0.3)
+    axes[0][0].legend(fontsize=7, ncol=5)
+    for ax in axes[-1]:
+        ax.set_xlabel("t [s]")
+    fig.tight_layout()
+    fig.savefig(path, dpi=90)
+    plt.close(fig)
