@@ -157,25 +157,49 @@ def _joint_radius(law: ControlLaw, m_eff: float, fric: float, kp: float, kd: flo
                                                delay_steps=delay_steps))
 
 
-def largest_stable_gain(law: ControlLaw, m_eff: float, fric: float, kp: float, kd: float,
-                        dt: float, *, which: str, delay_steps: int = 0) -> float:
-    """The largest ``kd`` (``which="kd"``) or ``kp`` keeping one joint's sampled loop stable.
+#: Gains scanned by :func:`stable_band`: 1e-6 to ~1e9, 12 points per decade.
+_GAIN_GRID = np.geomspace(1e-6, 1e9, 181)
 
-    Bisection on the gain with the other held; 0 if even a zero gain is unstable.
+
+def stable_band(law: ControlLaw, m_eff: float, fric: float, kp: float, kd: float, dt: float,
+                *, which: str, delay_steps: int = 0) -> tuple[float, float] | None:
+    """The highest band ``(lo, hi)`` of ``kd`` (``which="kd"``) or ``kp`` values that
+    keep one joint's sampled loop stable, the other gain held; None if there is none.
+
+    The stable set need not start at zero (kp = 0 leaves the position
+    uncontrolled; a frictionless loop needs kd > kp·dt/2), so a log grid finds
+    a stable gain first and bisection then sharpens both edges of its band.
     """
     def stable(gain: float) -> bool:
         args = (gain, kd) if which == "kp" else (kp, gain)
         return _joint_radius(law, m_eff, fric, *args, dt, delay_steps) < STABILITY_RADIUS
 
-    lo, hi = 0.0, 1.0
-    if not stable(lo):
-        return 0.0
-    while stable(hi) and hi < 1e9:
-        lo, hi = hi, hi * 2.0
-    for _ in range(60):
-        mid = 0.5 * (lo + hi)
-        lo, hi = (mid, hi) if stable(mid) else (lo, mid)
-    return lo
+    flags = [stable(g) for g in _GAIN_GRID]
+    if not any(flags):
+        return None
+    top = max(i for i, f in enumerate(flags) if f)
+    bottom = top
+    while bottom > 0 and flags[bottom - 1]:
+        bottom -= 1
+
+    def edge(inside: float, outside: float) -> float:
+        for _ in range(60):
+            mid = 0.5 * (inside + outside)
+            inside, outside = (mid, outside) if stable(mid) else (inside, mid)
+        return inside
+
+    hi = edge(_GAIN_GRID[top], _GAIN_GRID[top + 1]) if top + 1 < len(_GAIN_GRID) else float(
+        _GAIN_GRID[top])
+    lo = edge(_GAIN_GRID[bottom], _GAIN_GRID[bottom - 1] if bottom > 0 else 0.0)
+    return float(lo), float(hi)
+
+
+def largest_stable_gain(law: ControlLaw, m_eff: float, fric: float, kp: float, kd: float,
+                        dt: float, *, which: str, delay_steps: int = 0) -> float:
+    """The largest ``kd`` (``which="kd"``) or ``kp`` keeping one joint's sampled loop
+    stable with the other gain held; 0 if no value is stable."""
+    band = stable_band(law, m_eff, fric, kp, kd, dt, which=which, delay_steps=delay_steps)
+    return 0.0 if band is None else band[1]
 
 
 @dataclass(frozen=True)
@@ -186,6 +210,22 @@ class GainCheck:
     message: str
     spectral_radius: float
     effective_inertia: np.ndarray
+
+
+def _law(law: ControlLaw | str) -> ControlLaw:
+    try:
+        return ControlLaw(law)
+    except ValueError as err:
+        raise ModelError(f"control law (={law!r}) must be one of: "
+                         f"{', '.join(v.value for v in ControlLaw)}") from err
+
+
+def _round_down(value: float) -> str:
+    """``value`` to 4 significant digits, rounded toward zero so it stays inside the limit."""
+    if value <= 0.0:
+        return "0 (no value is stable)"
+    scale = 10.0 ** (np.floor(np.log10(value)) - 3)
+    return f"{np.floor(value / scale) * scale:.4g}"
 
 
 def effective_inertia(robot: RobotModel, q: np.ndarray) -> np.ndarray:
@@ -203,7 +243,9 @@ def check_gains(robot: RobotModel, q: np.ndarray, law: ControlLaw | str, kp: np.
     :return: a :class:`GainCheck`; its message names the joint, the gain and
         the largest stable value when the check fails.
     """
-    law = ControlLaw(law)
+    law = _law(law)
+    kp = gain_vector(kp, robot.nq, "kp")
+    kd = gain_vector(kd, robot.nq, "kd")
     names = robot.joint_names
     m_eff = effective_inertia(robot, q)
     fric = robot.friction
@@ -217,8 +259,9 @@ def check_gains(robot: RobotModel, q: np.ndarray, law: ControlLaw | str, kp: np.
             return GainCheck(False, (
                 f"{law.value} gains are unstable at {dt * 1e3:g} ms for {names[j]} "
                 f"(effective inertia {m_eff[j]:.3g}): kp={kp[j]:g}, kd={kd[j]:g} give spectral "
-                f"radius {radius:.4f} >= {STABILITY_RADIUS}; with this kp the largest stable kd "
-                f"is {kd_max:.4g}, with this kd the largest stable kp is {kp_max:.4g}"),
+                f"radius {radius:.4f} >= 1; with this kp the largest stable kd "
+                f"is {_round_down(kd_max)}, with this kd the largest stable kp is "
+                f"{_round_down(kp_max)}"),
                 radius, m_eff)
     if law is ControlLaw.COMPUTED_TORQUE:
         n = robot.nq
@@ -236,22 +279,51 @@ def check_gains(robot: RobotModel, q: np.ndarray, law: ControlLaw | str, kp: np.
                            f"{radius:.4f})", radius, m_eff)
 
 
+def _coupled_radius(robot: RobotModel, q: np.ndarray, law: ControlLaw, kp: np.ndarray,
+                    kd: np.ndarray, dt: float, delay_steps: int) -> float:
+    n = robot.nq
+    if law is ControlLaw.COMPUTED_TORQUE:
+        m, f = np.eye(n), np.zeros((n, n))
+    else:
+        m, f = robot.mass_matrix(q), np.diag(robot.friction)
+    return spectral_radius(sampled_closed_loop(m, f, np.diag(kp), np.diag(kd), dt,
+                                               delay_steps=delay_steps))
+
+
 def limit_gains(robot: RobotModel, q: np.ndarray, law: ControlLaw | str, kp: np.ndarray,
                 kd: np.ndarray, dt: float, *, fraction: float = 0.5,
                 delay_steps: int = 1) -> np.ndarray:
-    """Per-joint ``kd`` no larger than ``fraction`` of the largest stable ``kd`` at ``kp``.
+    """Per-joint ``kd`` the sampled loop tolerates, keeping the requested stiffness ``kp``.
 
-    A way to keep a requested stiffness and pick a damping the sampled loop
-    tolerates with margin (the notes suggest the controller may design its
-    gains itself).
+    Joints whose loop is already stable keep their ``kd``. Elsewhere ``kd``
+    becomes ``fraction`` of the way from the bottom to the top of the stable
+    band of kd at this kp (the notes suggest the controller may pick its
+    gains itself). If the coupled arm is still unstable, the fraction is
+    lowered step by step, for every joint. A joint with no stable kd at this
+    kp keeps its value, and :func:`check_gains` will refuse it.
 
     :return: the limited kd, shape (N,).
     """
-    law = ControlLaw(law)
+    law = _law(law)
+    kp = gain_vector(kp, robot.nq, "kp")
+    requested = gain_vector(kd, robot.nq, "kd")
     m_eff = effective_inertia(robot, q)
-    out = np.array(kd, dtype=np.float64)
+    bands = []
+    alone_stable = []
     for j in range(robot.nq):
-        kd_max = largest_stable_gain(law, m_eff[j], robot.friction[j], kp[j], kd[j], dt,
-                                     which="kd", delay_steps=delay_steps)
-        out[j] = min(out[j], fraction * kd_max)
+        args = (law, m_eff[j], robot.friction[j], kp[j])
+        alone_stable.append(
+            _joint_radius(*args, requested[j], dt, delay_steps) < STABILITY_RADIUS)
+        bands.append(stable_band(*args, requested[j], dt, which="kd", delay_steps=delay_steps))
+    out = requested.copy()
+    f = fraction
+    for attempt in range(20):
+        for j, band in enumerate(bands):
+            if band is None or (alone_stable[j] and attempt == 0):
+                continue
+            lo, hi = band
+            out[j] = min(requested[j], lo + f * (hi - lo))
+        if _coupled_radius(robot, q, law, kp, out, dt, delay_steps) < STABILITY_RADIUS:
+            break
+        f *= 0.7
     return out

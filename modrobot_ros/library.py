@@ -157,8 +157,8 @@ def load_assembly(path: str | os.PathLike[str]) -> Assembly:
                 f"{{type: NAME, uid: INT}}")
         try:
             records.append(make_record(library, type_name, uid))
-        except AssemblyError as err:
-            raise AssemblyError(f"assembly file {str(path)!r}: chain[{index}]: {err}") from err
+        except (AssemblyError, ValidationError) as err:
+            raise type(err)(f"assembly file {str(path)!r}: chain[{index}]: {err}") from err
     gravity = data.get("gravity", list(DEFAULT_GRAVITY))
     try:
         gravity_arr = np.asarray(gravity, dtype=np.float64)

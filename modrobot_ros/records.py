@@ -176,8 +176,9 @@ class PartParams:
             np.array_equal(self.com, other.com) and np.array_equal(self.inertia, other.inertia))
 
     def __hash__(self) -> int:
+        # + 0.0 maps -0.0 to 0.0: __eq__ compares values, so the hash must too.
         return hash((self.a, self.alpha, self.p, self.n, self.delta, self.mass,
-                     self.com.tobytes(), self.inertia.tobytes()))
+                     (self.com + 0.0).tobytes(), (self.inertia + 0.0).tobytes()))
 
     @classmethod
     def from_yaml_dict(cls, d: Mapping[str, Any]) -> "PartParams":
@@ -251,7 +252,7 @@ class JointParams:
             raise ValidationError(f"joint.friction (={self.friction!r}) must be >= 0")
         if not self.position_min < self.position_max:
             raise ValidationError(
-                f"joint limits: position_min (={self.position_min!r}) must be < "
+                f"joint.limits.position: position_min (={self.position_min!r}) must be < "
                 f"position_max (={self.position_max!r})")
         if self.velocity_max <= 0.0:
             raise ValidationError(f"joint.velocity_max (={self.velocity_max!r}) must be > 0")

@@ -78,23 +78,30 @@ class SimulatedArm:
             the state is then unchanged.
         """
         tau = self.robot.dh.check_q(tau, "tau")
+        if not (np.isfinite(dt) and dt > 0):
+            raise ModelError(f"dt (={dt}) must be finite and > 0 s")
         if self.sigma_u > 0.0:
             tau = tau + self._rng.normal(0.0, self.sigma_u, self.robot.nq)
-        self.tau_applied = tau
         count = max(1, int(round(dt / self.substep)))
         h = dt / count
         q, dq = self.q, self.dq
-        for _ in range(count):
-            k1q, k1v = dq, self._ddq(q, dq, tau)
-            k2q, k2v = dq + 0.5 * h * k1v, self._ddq(q + 0.5 * h * k1q, dq + 0.5 * h * k1v, tau)
-            k3q, k3v = dq + 0.5 * h * k2v, self._ddq(q + 0.5 * h * k2q, dq + 0.5 * h * k2v, tau)
-            k4q, k4v = dq + h * k3v, self._ddq(q + h * k3q, dq + h * k3v, tau)
-            q = q + (h / 6.0) * (k1q + 2 * k2q + 2 * k3q + k4q)
-            dq = dq + (h / 6.0) * (k1v + 2 * k2v + 2 * k3v + k4v)
-        if not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq))):
-            raise ModelError(f"the simulation diverged at t = {self.time:.4f} s; state left as "
-                             f"before the step")
-        self.q, self.dq = q, dq
+        try:
+            for _ in range(count):
+                k1q, k1v = dq, self._ddq(q, dq, tau)
+                k2q, k2v = dq + 0.5 * h * k1v, self._ddq(q + 0.5 * h * k1q, dq + 0.5 * h * k1v,
+                                                        tau)
+                k3q, k3v = dq + 0.5 * h * k2v, self._ddq(q + 0.5 * h * k2q, dq + 0.5 * h * k2v,
+                                                        tau)
+                k4q, k4v = dq + h * k3v, self._ddq(q + h * k3q, dq + h * k3v, tau)
+                q = q + (h / 6.0) * (k1q + 2 * k2q + 2 * k3q + k4q)
+                dq = dq + (h / 6.0) * (k1v + 2 * k2v + 2 * k3v + k4v)
+            diverged = not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)))
+        except ModelError:  # a non-finite intermediate state inside RK4
+            diverged = True
+        if diverged:
+            raise ModelError(f"the simulation diverged at t = {self.time:.4f} s (effort "
+                             f"{tau.tolist()}); state left as before the step")
+        self.q, self.dq, self.tau_applied = q, dq, tau
         self.time += dt
 
     def measure(self) -> tuple[np.ndarray, np.ndarray]:

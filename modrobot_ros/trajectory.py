@@ -67,7 +67,12 @@ class PiecewiseQuintic:
         if not points:
             raise ModelError("a trajectory needs at least one point")
         n = len(points[0].positions)
-        pts = list(points)
+        zero = np.zeros(n)
+        # Missing (empty) velocities or accelerations mean zero, as in JointTrajectory.
+        pts = [TrajectoryPoint(float(p.time), np.asarray(p.positions, dtype=np.float64),
+                               zero if len(p.velocities) == 0 else np.asarray(p.velocities, float),
+                               zero if len(p.accelerations) == 0 else
+                               np.asarray(p.accelerations, float)) for p in points]
         for k, p in enumerate(pts):
             for name in ("positions", "velocities", "accelerations"):
                 arr = getattr(p, name)
@@ -97,9 +102,9 @@ class PiecewiseQuintic:
                                  np.asarray(b.velocities, float), np.asarray(a.accelerations, float),
                                  np.asarray(b.accelerations, float))
             for a, b in zip(pts, pts[1:])]
-        last = pts[-1]
-        self._final = np.asarray(last.positions, dtype=np.float64)
-        self._first = np.asarray(pts[0].positions, dtype=np.float64)
+        self._points = pts
+        self._final = pts[-1].positions
+        self._first = pts[0].positions
 
     @property
     def duration(self) -> float:
@@ -109,11 +114,15 @@ class PiecewiseQuintic:
     def sample(self, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """``(q_r, dq_r, ddq_r)`` at time ``t`` from the start; holds after the end."""
         zero = np.zeros(self.nq)
-        if t <= self.times[0]:
+        if t < self.times[0] or not self._segments:
             return self._first.copy(), zero, zero.copy()
-        if t >= self.times[-1] or not self._segments:
+        if t > self.times[-1]:
             return self._final.copy(), zero, zero.copy()
         k = int(np.searchsorted(self.times, t, side="right")) - 1
+        if t == self.times[k]:
+            # Exactly at a point: its own values, free of polynomial rounding.
+            p = self._points[k]
+            return p.positions.copy(), p.velocities.copy(), p.accelerations.copy()
         return _evaluate(self._segments[k], t - self.times[k])
 
 

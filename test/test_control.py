@@ -403,10 +403,6 @@ def test_limit_gains_pd_output_passes_check(paper_arm, q):
     assert np.all(log_norm[-1] < -LOG_VERDICT), log_norm[-1]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "largest_stable_gain returns 0 whenever kd = 0 is unstable; with no friction "
-    "(computed torque's unit-mass loop) kd = 0 is never stable, so limit_gains "
-    "returns kd = 0 for every joint and check_gains refuses its output"))
 def test_limit_gains_computed_torque_output_passes_check(paper_arm):
     kp, kd = np.full(5, PAPER_KP), np.full(5, PAPER_KD)
     kd_limited = limit_gains(paper_arm, np.zeros(5), "computed_torque", kp, kd, DT)
@@ -441,9 +437,6 @@ def test_preconditions_of_the_xfail_cases(paper_arm):
     assert radius(1.0, 0.0, PAPER_KP, PAPER_KD, delay_steps=1) < 1.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "limit_gains zeroes kd on low-friction joints: kd = 0 is unstable there, so "
-    "largest_stable_gain returns 0 although a band of stable kd exists"))
 def test_limit_gains_pd_low_friction_output_passes_check():
     robot = low_friction_paper_arm(LOW_FRICTION)
     kp, kd = np.full(5, PAPER_KP), np.full(5, PAPER_KD)
@@ -451,19 +444,12 @@ def test_limit_gains_pd_low_friction_output_passes_check():
     assert check_gains(robot, np.zeros(5), "pd_gravity", kp, kd_limited, DT).ok
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "largest_stable_gain(which='kp') starts its search at kp = 0, where the loop "
-    "has a pole at exactly z = 1 (position is uncontrolled), so it always returns 0 "
-    "and check_gains always reports 'the largest stable kp is 0'"))
 def test_largest_stable_kp_is_positive_when_some_kp_is_stable():
     kp_max = largest_stable_gain(ControlLaw.PD_GRAVITY, 2.6e-3, 3.0, 1e4, 1.0, DT, which="kp",
                                  delay_steps=1)
     assert kp_max >= 300.0
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "largest_stable_gain(which='kd') returns 0 for computed torque (unit mass, no "
-    "friction: kd = 0 is marginal), although kd = 30 is stable"))
 def test_largest_stable_kd_computed_torque():
     kd_max = largest_stable_gain(ControlLaw.COMPUTED_TORQUE, 2.6e-3, 3.0, PAPER_KP, PAPER_KD, DT,
                                  which="kd", delay_steps=1)

@@ -444,10 +444,6 @@ def test_equality_and_hash(seed):
     assert PartParams() != "not a part"
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "PartParams.__eq__ compares com/inertia with np.array_equal (-0.0 == 0.0) but "
-    "__hash__ hashes their tobytes() (-0.0 and 0.0 differ), so equal parts can hash "
-    "differently, breaking sets and dicts of records"))
 def test_equal_parts_hash_equal_with_negative_zero():
     a = PartParams()
     b = PartParams(com=[-0.0, 0.0, 0.0])

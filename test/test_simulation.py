@@ -389,10 +389,6 @@ def test_bad_constructor_arguments(paper_robot, kwargs, expected):
     assert expected in str(info.value)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "SimulatedArm.step does not validate dt: a negative dt silently integrates "
-    "backwards and moves the clock back; NaN/inf raise a bare ValueError/"
-    "OverflowError from round() instead of ModelError"))
 @pytest.mark.parametrize("dt", [-1e-3, math.nan, math.inf])
 def test_bad_dt_raises_model_error(paper_robot, dt):
     arm = SimulatedArm(paper_robot, q0=np.full(5, 0.1))

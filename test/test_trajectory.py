@@ -188,7 +188,12 @@ def test_holds_after_the_end():
     rng = np.random.default_rng(3)
     points = random_points(rng, 3, 4)
     traj = PiecewiseQuintic(points)
-    for t in (points[-1].time, points[-1].time + 1e-9, points[-1].time + 10.0, 1e9):
+    # Exactly at the last point: the point's own values (it may be reached moving).
+    q, dq, ddq = traj.sample(points[-1].time)
+    np.testing.assert_array_equal(q, points[-1].positions)
+    np.testing.assert_array_equal(dq, points[-1].velocities)
+    np.testing.assert_array_equal(ddq, points[-1].accelerations)
+    for t in (points[-1].time + 1e-9, points[-1].time + 10.0, 1e9):
         q, dq, ddq = traj.sample(t)
         np.testing.assert_array_equal(q, points[-1].positions)
         np.testing.assert_array_equal(dq, 0.0)
