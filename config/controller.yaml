@@ -1,0 +1,16 @@
+# modrobot_controller parameters: exactly the defaults of
+# modrobot_ros.controller.ControllerConfig (test_controller_core.py checks it).
+# Use with: modrobot_controller --ros-args --params-file config/controller.yaml
+modrobot_controller:
+  ros__parameters:
+    control_law: computed_torque   # computed_torque | pd_gravity (Sec. III-C)
+    # Gains: one value for all joints or one per joint (the paper's Sec. IV values).
+    # computed_torque: kp 1/s^2, kd 1/s. pd_gravity: N m/rad (N/m), N m s/rad (N s/m);
+    # the paper's gains are unstable for pd_gravity at 1 kHz (the gain check refuses them).
+    kp: [250.0]
+    kd: [30.0]
+    rate_hz: 1000.0                # Hz; the gain check uses the period 1/rate_hz
+    effort_limits: []              # N m or N; empty = the modules' effort_max
+    state_timeout_ms: 50.0         # ms; older joint states give zero effort
+    hold_gravity: true             # safe states with a trustworthy q apply g(q)
+    check_delay_steps: 1           # loop delay assumed by the gain check, periods
