@@ -14,6 +14,7 @@ CONSOLE_SCRIPTS = [
     'modrobot_sim = modrobot_ros.nodes.sim:main',
     'modrobot_discovery = modrobot_ros.nodes.discovery:main',
     'modrobot_model = modrobot_ros.nodes.model:main',
+    'modrobot_controller = modrobot_ros.nodes.controller:main',
 ]
 
 

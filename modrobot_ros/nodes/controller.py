@@ -1,0 +1,286 @@
+"""modrobot_controller: model-based joint control of the discovered arm.
+
+A thin adapter around :class:`modrobot_ros.controller.ControllerCore` (the
+state machine, the safety rules and the control laws live there).
+
+Subscriptions:
+
+* ``joint_states`` (sensor_msgs/JointState, best effort, depth 1: only the
+  newest state matters); names may come in any order;
+* ``modrobot/model`` (modrobot_msgs/RobotModel, transient local);
+* ``modrobot/bus_status`` (modrobot_msgs/BusStatus, transient local); without
+  any bus status the model is trusted (users without discovery);
+* ``~/joint_trajectory`` (trajectory_msgs/JointTrajectory): missing
+  velocities or accelerations are zeros; a zero ``header.stamp`` starts at the
+  latest joint state's stamp, otherwise the stamp is in the joint states'
+  time base.
+
+Service ``~/move_to`` (modrobot_msgs/MoveTo): the paper's quintic to a goal.
+
+Every 1/``rate_hz`` s a timer computes with the latest joint state (stale
+when received longer than ``state_timeout_ms`` ago on the monotonic clock)
+and publishes
+
+* ``effort_controller/commands`` (std_msgs/Float64MultiArray, reliable,
+  depth 10, the input of ros2_control's forward command controller): efforts
+  in the model's joint order; zeros of the model's size in safe states;
+  nothing while there is neither a model nor a joint state;
+* ``~/state`` (modrobot_msgs/ControllerState, reliable, depth 10), stamped
+  with the joint state used.
+
+Parameters: the fields of :class:`~modrobot_ros.controller.ControllerConfig`
+(defaults there and in ``config/controller.yaml``).
+"""
+
+from __future__ import annotations
+
+import array
+import time
+
+import numpy as np
+import rclpy
+from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.executors import ExternalShutdownException
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+from trajectory_msgs.msg import JointTrajectory
+
+from modrobot_msgs.msg import BusStatus, ControllerState
+from modrobot_msgs.msg import RobotModel as RobotModelMsg
+from modrobot_msgs.srv import MoveTo
+from modrobot_ros.controller import ControllerConfig, ControllerCore, ControlOutput, Reason
+from modrobot_ros.errors import ModRobotError, ValidationError
+from modrobot_ros.model import RobotModel
+from modrobot_ros.nodes.common import LATCHED_QOS, declare
+from modrobot_ros.nodes.conversions import model_from_msg
+from modrobot_ros.trajectory import TrajectoryPoint
+
+#: joint_states: only the newest state matters, a late one is useless.
+JOINT_STATE_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
+                             history=HistoryPolicy.KEEP_LAST)
+#: Effort commands, as ros2_control's forward command controller subscribes them.
+COMMAND_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                         history=HistoryPolicy.KEEP_LAST)
+#: ~/state: a monitoring stream.
+STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
+                       history=HistoryPolicy.KEEP_LAST)
+#: A state/reason entered again within this many seconds is not logged again.
+LOG_REPEAT_S = 1.0
+
+
+def _seconds(stamp) -> float:
+    return stamp.sec + stamp.nanosec * 1e-9
+
+
+class ControllerNode(Node):
+    """ROS adapter: joint states, model, bus status and goals → ControllerCore → efforts.
+
+    :param kwargs: forwarded to :class:`rclpy.node.Node` (``context``,
+        ``parameter_overrides``, ...).
+    :raises ValidationError: at start-up, naming the parameter, on invalid values.
+    """
+
+    def __init__(self, **kwargs) -> None:
+        super().__init__("modrobot_controller", **kwargs)
+        try:
+            # Declare all parameters; the defaults are ControllerConfig's.
+            d = ControllerConfig()
+            values = dict(
+                control_law=declare(self, "control_law", d.control_law,
+                                    "control law: computed_torque or pd_gravity (Sec. III-C)"),
+                kp=self._declare_doubles("kp", d.kp, (
+                    "stiffness gain, one value for all joints or one per joint: 1/s^2 for "
+                    "computed_torque (scaled by M(q)), N m/rad or N/m for pd_gravity")),
+                kd=self._declare_doubles("kd", d.kd, (
+                    "damping gain, one value for all joints or one per joint: 1/s for "
+                    "computed_torque, N m s/rad or N s/m for pd_gravity")),
+                rate_hz=declare(self, "rate_hz", d.rate_hz,
+                                "control and command rate, Hz; the gain check uses 1/rate_hz"),
+                effort_limits=self._declare_doubles("effort_limits", d.effort_limits, (
+                    "effort clip, N m or N: empty = the modules' effort limits, one value = "
+                    "all joints, else one per joint")),
+                state_timeout_ms=declare(self, "state_timeout_ms", d.state_timeout_ms,
+                                         "joint states older than this are stale (zero "
+                                         "effort), ms"),
+                hold_gravity=declare(self, "hold_gravity", d.hold_gravity,
+                                     "safe states with a trustworthy q hold against gravity "
+                                     "g(q) instead of zero effort"),
+                check_delay_steps=declare(self, "check_delay_steps", d.check_delay_steps,
+                                          "loop delay assumed by the gain check, control "
+                                          "periods"),
+            )
+            # Validate once, failing at start-up with the parameter's name.
+            self.config = ControllerConfig(**values)
+        except ValidationError as err:
+            self.destroy_node()
+            raise ValidationError(f"parameter {err}") from err
+        except InvalidParameterTypeException:
+            # e.g. `kp: [250]` (integers) for a double array; rclpy's message names it.
+            self.destroy_node()
+            raise
+        self.core = ControllerCore(self.config)
+        self._timeout_s = self.config.state_timeout_ms * 1e-3
+        self._joint_state: JointState | None = None
+        self._received: float | None = None
+        # The joint state last converted to arrays (converted once per message).
+        self._converted: JointState | None = None
+        self._names: list[str] = []
+        self._q = self._dq = np.zeros(0)
+        self._stamp_s = 0.0
+        self._last_log: dict[tuple[int, Reason], float] = {}
+        self._last_key: tuple[int, Reason] | None = None
+        # Reused messages.
+        self._command = Float64MultiArray()
+        self._state = ControllerState(law=self.config.control_law)
+
+        self._command_pub = self.create_publisher(Float64MultiArray, "effort_controller/commands",
+                                                  COMMAND_QOS)
+        self._state_pub = self.create_publisher(ControllerState, "~/state", STATE_QOS)
+        self.create_subscription(JointState, "joint_states", self._on_joint_state,
+                                 JOINT_STATE_QOS)
+        self.create_subscription(RobotModelMsg, "modrobot/model", self._on_model, LATCHED_QOS)
+        self.create_subscription(BusStatus, "modrobot/bus_status", self._on_bus_status,
+                                 LATCHED_QOS)
+        self.create_subscription(JointTrajectory, "~/joint_trajectory", self._on_trajectory, 10)
+        self.create_service(MoveTo, "~/move_to", self._on_move_to)
+        self.create_timer(self.config.dt, self._on_timer)
+        self.get_logger().info(
+            f"{self.config.control_law} at {self.config.rate_hz:g} Hz, kp={list(self.config.kp)}, "
+            f"kd={list(self.config.kd)}; waiting for a model on modrobot/model")
+
+    def _declare_doubles(self, name: str, default: tuple[float, ...], description: str
+                         ) -> tuple[float, ...]:
+        """Declare a double-array parameter; an empty default needs the type spelled out."""
+        if default:
+            return tuple(declare(self, name, list(default), description))
+        # rclpy would infer BYTE_ARRAY from []; a statically typed parameter reads
+        # as None when unset (also for `name: []` in a YAML file, which rcl
+        # parses as "not set"), which means the empty default.
+        # (get_parameter() would raise on an unset one; the declared Parameter does not).
+        value = self.declare_parameter(name, Parameter.Type.DOUBLE_ARRAY, ParameterDescriptor(
+            description=description, read_only=True)).value
+        return () if value is None else tuple(value)
+
+    # --- inputs ------------------------------------------------------------
+    def _on_joint_state(self, msg: JointState) -> None:
+        self._joint_state = msg
+        self._received = time.monotonic()
+
+    def _on_model(self, msg: RobotModelMsg) -> None:
+        try:
+            robot = RobotModel(model_from_msg(msg))
+        except (ModRobotError, RuntimeError) as err:
+            # RuntimeError: Pinocchio refuses physically invalid inertias.
+            self.core.clear_model(f"unusable model of configuration {msg.configuration_id}: "
+                                  f"{err}; zero effort")
+            self.get_logger().error(self.core.message)
+            return
+        self.core.set_model(robot, msg.configuration_id)
+        self.get_logger().info(f"model of configuration {msg.configuration_id}: {robot.nq} "
+                               f"joints {robot.joint_names}")
+
+    def _on_bus_status(self, msg: BusStatus) -> None:
+        self.core.set_bus_status(msg.state == BusStatus.COMPLETE, msg.configuration_id)
+        self.get_logger().info(f"bus status {msg.state} configuration '{msg.configuration_id}'"
+                               f"{': ' + msg.message if msg.message else ''}")
+
+    def _on_trajectory(self, msg: JointTrajectory) -> None:
+        points = []
+        for p in msg.points:
+            n = len(p.positions)
+            points.append(TrajectoryPoint(
+                time=_seconds(p.time_from_start), positions=np.asarray(p.positions, float),
+                velocities=np.asarray(p.velocities, float) if len(p.velocities) else np.zeros(n),
+                accelerations=(np.asarray(p.accelerations, float) if len(p.accelerations)
+                               else np.zeros(n))))
+        stamp = msg.header.stamp
+        start = None if stamp.sec == 0 and stamp.nanosec == 0 else _seconds(stamp)
+        accepted, message = self.core.set_trajectory(list(msg.joint_names), points, start)
+        if accepted:
+            self.get_logger().info(message)
+        else:
+            self.get_logger().warn(f"trajectory rejected: {message}")
+
+    def _on_move_to(self, request: MoveTo.Request, response: MoveTo.Response):
+        response.success, response.message = self.core.move_to(list(request.positions),
+                                                               float(request.duration))
+        if response.success:
+            self.get_logger().info(response.message)
+        else:
+            self.get_logger().warn(f"move_to rejected: {response.message}")
+        return response
+
+    # --- output ------------------------------------------------------------
+    def _on_timer(self) -> None:
+        now = time.monotonic()
+        msg = self._joint_state
+        if self.core.is_stale(now, self._received):
+            out = self.core.stale_output(now)
+        else:
+            if msg is not self._converted:
+                self._converted = msg
+                self._names = list(msg.name)
+                self._q = np.asarray(msg.position, dtype=np.float64)
+                self._dq = np.asarray(msg.velocity, dtype=np.float64)
+                self._stamp_s = _seconds(msg.header.stamp)
+            out = self.core.update(self._received, self._stamp_s, self._names, self._q,
+                                   self._dq)
+        if out.effort.size:
+            self._command.data = array.array("d", out.effort)
+            self._command_pub.publish(self._command)
+        self._publish_state(out, msg)
+        self._log_transition(out, now)
+
+    def _publish_state(self, out: ControlOutput, joint_state: JointState | None) -> None:
+        s = self._state
+        if joint_state is not None:
+            s.header.stamp = joint_state.header.stamp
+        s.state = int(out.state)
+        s.configuration_id = self.core.configuration_id
+        s.reference_time = float(out.reference_time)
+        s.q_ref = array.array("d", out.q_ref)
+        s.dq_ref = array.array("d", out.dq_ref)
+        s.q = array.array("d", out.q)
+        s.dq = array.array("d", out.dq)
+        s.error = array.array("d", out.error)
+        s.error_norm = out.error_norm
+        s.effort = array.array("d", out.effort)
+        s.message = out.message
+        self._state_pub.publish(s)
+
+    def _log_transition(self, out: ControlOutput, now: float) -> None:
+        """Log each change of state or reason once; a case repeating within LOG_REPEAT_S is not."""
+        key = (int(out.state), out.reason)
+        if key == self._last_key:
+            return
+        self._last_key = key
+        if now - self._last_log.get(key, -np.inf) < LOG_REPEAT_S:
+            return
+        self._last_log[key] = now
+        text = f"{out.state.name}: {out.message or out.reason.value}"
+        if out.reason.is_safety:
+            self.get_logger().error(text)
+        else:
+            self.get_logger().info(text)
+
+
+def main(args=None) -> None:
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = ControllerNode()
+        rclpy.spin(node)
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()
+
+
+if __name__ == "__main__":
+    main()
