@@ -14,3 +14,4 @@ modrobot_controller:
     state_timeout_ms: 50.0         # ms; older joint states give zero effort
     hold_gravity: true             # safe states with a trustworthy q apply g(q)
     check_delay_steps: 1           # loop delay assumed by the gain check, periods
+    trigger: joint_state           # joint_state: one command per state at once | timer: every 1/rate_hz

@@ -74,6 +74,10 @@ def _float_tuple(name: str, value: Sequence[float]) -> tuple[float, ...]:
     return out
 
 
+#: When the controller computes: on every joint state, or on its own timer.
+TRIGGERS = ("joint_state", "timer")
+
+
 @dataclass(frozen=True)
 class ControllerConfig:
     """Settings of the controller; the defaults are the single source of defaults.
@@ -95,6 +99,11 @@ class ControllerConfig:
         gravity with g(q) instead of zero effort.
     :ivar check_delay_steps: loop delay in periods assumed by the gain check
         (1: the effort reaches the arm one period after the state it used).
+    :ivar trigger: ``"joint_state"``: compute one command per received joint
+        state, at once (the state's period then bounds the loop delay, and a
+        lockstep simulator applies it within the same cycle); ``"timer"``:
+        compute every 1/rate_hz with the latest state. Either way a watchdog
+        at rate_hz sends zero effort when states go stale.
     :raises ValidationError: naming the field, its value and what is allowed.
     """
 
@@ -106,8 +115,12 @@ class ControllerConfig:
     state_timeout_ms: float = 50.0
     hold_gravity: bool = True
     check_delay_steps: int = 1
+    trigger: str = "joint_state"
 
     def __post_init__(self) -> None:
+        if self.trigger not in TRIGGERS:
+            raise ValidationError(
+                f"trigger (={self.trigger!r}) must be one of {', '.join(TRIGGERS)}")
         laws = [law.value for law in ControlLaw]
         if self.control_law not in laws:
             raise ValidationError(

@@ -17,9 +17,10 @@ Subscriptions:
 
 Service ``~/move_to`` (modrobot_msgs/MoveTo): the paper's quintic to a goal.
 
-Every 1/``rate_hz`` s a timer computes with the latest joint state (stale
-when received longer than ``state_timeout_ms`` ago on the monotonic clock)
-and publishes
+With ``trigger: joint_state`` (default) it computes once per received joint
+state, at once; with ``trigger: timer`` every 1/``rate_hz`` s with the latest
+state. A timer at ``rate_hz`` is the watchdog: a state received longer than
+``state_timeout_ms`` ago (monotonic clock) is stale. Each computation publishes
 
 * ``effort_controller/commands`` (std_msgs/Float64MultiArray, reliable,
   depth 10, the input of ros2_control's forward command controller): efforts
@@ -112,6 +113,9 @@ class ControllerNode(Node):
                 check_delay_steps=declare(self, "check_delay_steps", d.check_delay_steps,
                                           "loop delay assumed by the gain check, control "
                                           "periods"),
+                trigger=declare(self, "trigger", d.trigger,
+                                "joint_state: one command per joint state, at once; timer: "
+                                "every 1/rate_hz with the latest state"),
             )
             # Validate once, failing at start-up with the parameter's name.
             self.config = ControllerConfig(**values)
@@ -147,6 +151,7 @@ class ControllerNode(Node):
                                  LATCHED_QOS)
         self.create_subscription(JointTrajectory, "~/joint_trajectory", self._on_trajectory, 10)
         self.create_service(MoveTo, "~/move_to", self._on_move_to)
+        self._event_driven = self.config.trigger == "joint_state"
         self.create_timer(self.config.dt, self._on_timer)
         self.get_logger().info(
             f"{self.config.control_law} at {self.config.rate_hz:g} Hz, kp={list(self.config.kp)}, "
@@ -169,6 +174,8 @@ class ControllerNode(Node):
     def _on_joint_state(self, msg: JointState) -> None:
         self._joint_state = msg
         self._received = time.monotonic()
+        if self._event_driven:
+            self._control(self._received)
 
     def _on_model(self, msg: RobotModelMsg) -> None:
         try:
@@ -217,6 +224,12 @@ class ControllerNode(Node):
     # --- output ------------------------------------------------------------
     def _on_timer(self) -> None:
         now = time.monotonic()
+        # Event-driven: the timer is only the watchdog for stale or missing states.
+        if self._event_driven and not self.core.is_stale(now, self._received):
+            return
+        self._control(now)
+
+    def _control(self, now: float) -> None:
         msg = self._joint_state
         if self.core.is_stale(now, self._received):
             out = self.core.stale_output(now)

@@ -14,6 +14,18 @@ It loads an assembly file and then plays two roles:
 Stamps are simulation time: the wall-clock start plus the simulated time, so
 a controller that uses stamps stays consistent even if the simulation lags.
 
+Lockstep (``lockstep: true``, the default). Like a synchronous fieldbus cycle
+(EtherCAT, CAN SYNC) or ros2_control's read-update-write loop, each cycle
+applies the command that answers the state published at the end of the
+previous cycle: when a cycle is due and that answer has not arrived yet, the
+step waits for it (at most ``lockstep_timeout_ms``, then it goes on with the
+previous command and warns). Simulated time then runs slower than the wall
+clock if the loop through DDS takes longer than a period; the stamps stay
+exact. While no controller is commanding (none within
+``command_timeout_ms``) the simulation runs freely. With ``lockstep: false``
+every cycle applies whatever command arrived last, which adds one to two
+periods of loop delay through DDS and the executors.
+
 ``~/command`` (``modrobot_msgs/SimCommand``) unplugs and plugs modules at
 runtime, corrupts and repairs blobs and resets the arm.
 """
@@ -66,9 +78,15 @@ class SimNode(Node):
         heartbeat = declare(self, "heartbeat_period_s", 0.2,
                             "period of the modules' heartbeat announcements, s")
         prefix = declare(self, "topic_prefix", "modrobot", "prefix of the bus topics")
+        self.lockstep = declare(self, "lockstep", True,
+                                "apply the command answering the last published state in each "
+                                "cycle, waiting for it up to lockstep_timeout_ms")
+        lockstep_timeout_ms = declare(self, "lockstep_timeout_ms", 20.0,
+                                      "longest wait for the controller's answer in lockstep, ms")
         # Validate once, failing at start-up with the parameter's name.
         for name, value in (("rate_hz", rate_hz), ("substep_us", substep_us),
-                            ("command_timeout_ms", timeout_ms), ("heartbeat_period_s", heartbeat)):
+                            ("command_timeout_ms", timeout_ms), ("heartbeat_period_s", heartbeat),
+                            ("lockstep_timeout_ms", lockstep_timeout_ms)):
             if not value > 0:
                 raise ValueError(f"parameter {name} (={value}) must be > 0")
         self.sim = SimBus.from_file(assembly, substep=substep_us * 1e-6, sigma_q=sigma_q,
@@ -77,6 +95,11 @@ class SimNode(Node):
         self.command_timeout = timeout_ms * 1e-3
         self._last_command: np.ndarray | None = None
         self._last_command_time = -np.inf
+        # Lockstep bookkeeping: a command arrived since the last published state;
+        # a cycle is due and waits for that command.
+        self._answered = False
+        self._due_since: float | None = None
+        self._lockstep_timeout = lockstep_timeout_ms * 1e-3
         self._start_ns = self.get_clock().now().nanoseconds
         self._steps = 0
         p = prefix.rstrip("/") + "/" if prefix else ""
@@ -88,11 +111,12 @@ class SimNode(Node):
         self.create_subscription(Float64MultiArray, "effort_controller/commands",
                                  self._on_command, COMMAND_QOS)
         self.create_service(SimCommand, "~/command", self._on_sim_command)
-        self.create_timer(self.dt, self._step)
+        self.create_timer(self.dt, self._on_cycle)
         self.create_timer(heartbeat, self._announce)
         self.get_logger().info(
             f"simulating {self.sim.describe()} from {assembly} at {rate_hz:g} Hz "
-            f"(sub-step {substep_us:g} µs, noise σq={sigma_q:g} σdq={sigma_dq:g} σu={sigma_u:g})")
+            f"(sub-step {substep_us:g} µs, noise σq={sigma_q:g} σdq={sigma_dq:g} σu={sigma_u:g}, "
+            f"{'lockstep' if self.lockstep else 'free-running'})")
         self._announce()
 
     # --- the modules -------------------------------------------------------
@@ -117,8 +141,28 @@ class SimNode(Node):
             return
         self._last_command = tau
         self._last_command_time = time.monotonic()
+        self._answered = True
+        if self._due_since is not None:
+            self._step()
+
+    def _on_cycle(self) -> None:
+        now = time.monotonic()
+        commanding = now - self._last_command_time <= self.command_timeout
+        if self.lockstep and commanding and not self._answered:
+            if self._due_since is None:
+                self._due_since = now  # the step happens when the answer arrives
+                return
+            if now - self._due_since < self._lockstep_timeout:
+                return
+            self.get_logger().warn(
+                f"lockstep: no answer to the last joint state within "
+                f"{self._lockstep_timeout * 1e3:g} ms; stepping with the previous command",
+                throttle_duration_sec=1.0)
+        self._step()
 
     def _step(self) -> None:
+        self._due_since = None
+        self._answered = False
         if (self._last_command is not None
                 and time.monotonic() - self._last_command_time <= self.command_timeout):
             tau = self._last_command

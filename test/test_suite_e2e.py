@@ -1,0 +1,263 @@
+"""End to end: modrobot_sim, _discovery, _model and _controller as separate processes.
+
+Each test starts the four nodes with ``python -m modrobot_ros.nodes.<name>``
+on its own ROS domain (real rclpy, real Fast DDS over loopback) and watches
+them from an in-process probe node, waiting by spinning until a condition
+holds (with a timeout). Bounds on tracking errors are the issue's: computed
+torque without noise below 0.02 during the Section IV motion and below 1e-3
+at 2 s; errors use the simulator's true joint states.
+"""
+
+from __future__ import annotations
+
+import os
+import signal
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
+from rclpy.executors import SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
+from sensor_msgs.msg import JointState
+from std_msgs.msg import Float64MultiArray
+
+from modrobot_msgs.msg import BusStatus, ControllerState, ModuleChain
+from modrobot_msgs.msg import RobotModel as RobotModelMsg
+from modrobot_msgs.srv import MoveTo, SimCommand
+from modrobot_ros import codec, control
+from modrobot_ros.assembly import Assembly
+from modrobot_ros.library import load_assembly
+from modrobot_ros.model import RobotModel
+from modrobot_ros.nodes.common import LATCHED_QOS
+from modrobot_ros.nodes.conversions import model_from_msg
+from modrobot_ros.nodes.demo import Suite
+from modrobot_ros.synthesis import synthesize
+from reference_model import ReferenceArm
+from ros_helpers import domain_id_for, spin_until
+
+PAPER = "config/assemblies/paper_babac.yaml"
+Q_FINAL = [0.2, 0.4, 0.6, 0.8, 0.1]
+RECORD = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
+                    history=HistoryPolicy.KEEP_LAST)
+
+pytestmark = pytest.mark.timeout(180)
+
+
+class Probe(Node):
+    """Watches everything the suite publishes and calls its services."""
+
+    def __init__(self, context) -> None:
+        super().__init__("e2e_probe", context=context)
+        self.chains: list[ModuleChain] = []
+        self.models: list[RobotModelMsg] = []
+        self.status: BusStatus | None = None
+        self.state: ControllerState | None = None
+        self.states: list[ControllerState] = []
+        self.truth: dict[int, np.ndarray] = {}
+        self.commands: list[tuple[float, np.ndarray]] = []
+        self.diagnostics: list[DiagnosticStatus] = []
+        self.create_subscription(ModuleChain, "modrobot/chain", self.chains.append, LATCHED_QOS)
+        self.create_subscription(RobotModelMsg, "modrobot/model", self.models.append, LATCHED_QOS)
+        self.create_subscription(BusStatus, "modrobot/bus_status",
+                                 lambda m: setattr(self, "status", m), LATCHED_QOS)
+        self.create_subscription(ControllerState, "modrobot_controller/state", self._on_state,
+                                 RECORD)
+        self.create_subscription(JointState, "modrobot_sim/true_joint_states", self._on_truth,
+                                 RECORD)
+        self.create_subscription(Float64MultiArray, "effort_controller/commands",
+                                 lambda m: self.commands.append((time.monotonic(),
+                                                                 np.array(m.data))), RECORD)
+        self.create_subscription(DiagnosticArray, "/diagnostics",
+                                 lambda m: self.diagnostics.extend(m.status), 10)
+        self.move_to = self.create_client(MoveTo, "modrobot_controller/move_to")
+        self.sim_command = self.create_client(SimCommand, "modrobot_sim/command")
+
+    def _on_state(self, msg: ControllerState) -> None:
+        self.state = msg
+        self.states.append(msg)
+
+    def _on_truth(self, msg: JointState) -> None:
+        self.truth[msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec] = np.array(
+            msg.position)
+
+
+@pytest.fixture
+def suite_factory(request, tmp_path: Path):
+    """Start the suite on this test's domain; yields (start(params) -> (probe, executor))."""
+    domain = domain_id_for(request.node.nodeid)
+    started = []
+
+    def start(params: dict | None = None):
+        ctx = rclpy.context.Context()
+        rclpy.init(context=ctx, domain_id=domain)
+        suite = Suite(domain, tmp_path, "e2e", params or {})
+        probe = Probe(ctx)
+        executor = SingleThreadedExecutor(context=ctx)
+        executor.add_node(probe)
+        started.append((ctx, suite, probe, executor))
+        return suite, probe, executor
+
+    yield start
+    for ctx, suite, probe, executor in started:
+        executor.remove_node(probe)
+        probe.destroy_node()
+        executor.shutdown()
+        suite.stop()
+        rclpy.try_shutdown(context=ctx)
+
+
+def wait(executor, predicate, timeout: float, what: str, suite: Suite | None = None) -> None:
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        executor.spin_once(timeout_sec=0.02)
+        if suite is not None:
+            suite.check_alive()
+    assert predicate(), f"timed out after {timeout} s waiting for {what}"
+
+
+def holding(probe: Probe, n_joints: int) -> bool:
+    s = probe.state
+    return (s is not None and s.state in (ControllerState.HOLDING, ControllerState.TRACKING)
+            and len(s.q) == n_joints and bool(probe.models)
+            and s.configuration_id == probe.models[-1].configuration_id)
+
+
+def call(executor, client, request, timeout: float = 10.0):
+    assert client.wait_for_service(timeout_sec=timeout), f"{client.srv_name} not available"
+    future = client.call_async(request)
+    wait(executor, future.done, timeout, f"an answer from {client.srv_name}")
+    return future.result()
+
+
+def track_section_iv(suite, probe, executor) -> tuple[np.ndarray, np.ndarray]:
+    """Send the Section IV goal and record 2 s; returns (reference_time, error norm)."""
+    wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
+    probe.states.clear()
+    result = call(executor, probe.move_to, MoveTo.Request(positions=Q_FINAL, duration=1.0))
+    assert result.success, result.message
+    wait(executor, lambda: any(s.state == ControllerState.TRACKING and s.reference_time >= 2.0
+                               for s in probe.states), 60.0, "2 s of tracking", suite)
+    rows = []
+    for s in probe.states:
+        stamp = s.header.stamp.sec * 10**9 + s.header.stamp.nanosec
+        if s.state == ControllerState.TRACKING and stamp in probe.truth and s.reference_time <= 2.0:
+            rows.append((s.reference_time, np.linalg.norm(np.array(s.q_ref) - probe.truth[stamp])))
+    assert len(rows) > 1000, f"only {len(rows)} samples were recorded"
+    t, e = np.array(rows).T
+    return t, e
+
+
+def test_discovered_model_equals_direct_synthesis(suite_factory) -> None:
+    suite, probe, executor = suite_factory()
+    wait(executor, lambda: bool(probe.models), 60.0, "a model", suite)
+    chain, model = probe.chains[-1], probe.models[-1]
+    assert chain.source == "topics" and model.configuration_id == chain.configuration_id
+    expected = load_assembly(PAPER)
+    assert [m.type_name for m in chain.modules] == list("babac")
+    assert [m.uid for m in chain.modules] == [m.uid for m in expected.modules]
+    # The blobs on the wire are the YAML records' blobs, byte for byte.
+    assert [bytes(m.blob) for m in chain.modules] == [codec.encode(m) for m in expected.modules]
+    # The served model is the synthesis of exactly those blobs (float32 records).
+    direct = synthesize(Assembly.chain([codec.quantize(m) for m in expected.modules]))
+    served = model_from_msg(model)
+    ref = ReferenceArm(Assembly.chain([codec.quantize(m) for m in expected.modules]))
+    robot = RobotModel(served)
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        q, dq, ddq = rng.uniform(-1, 1, (3, 5))
+        assert np.allclose(served.flange(q), direct.flange(q), atol=1e-12)
+        tau_ref = ref.inverse_dynamics(q, dq, ddq)
+        assert np.max(np.abs(robot.inverse_dynamics(q, dq, ddq) - tau_ref)) <= 1e-9 * max(
+            1.0, np.max(np.abs(tau_ref)))
+
+
+def test_computed_torque_tracks_section_iv(suite_factory) -> None:
+    suite, probe, executor = suite_factory({"controller": {"control_law": "computed_torque"}})
+    t, e = track_section_iv(suite, probe, executor)
+    print(f"computed torque through ROS: max error {e[t <= 1.0].max():.4f}, "
+          f"at 2 s {e[np.argmin(np.abs(t - 2.0))]:.2e}")
+    assert e[t <= 1.0].max() < 0.02, e[t <= 1.0].max()
+    assert e[np.argmin(np.abs(t - 2.0))] < 1e-3
+
+
+def test_pd_gravity_with_stable_gains_converges(suite_factory) -> None:
+    robot = RobotModel(synthesize(load_assembly(PAPER)))
+    kp = np.full(5, 250.0)
+    kd = control.limit_gains(robot, np.zeros(5), "pd_gravity", kp, np.full(5, 30.0), 1e-3)
+    assert control.check_gains(robot, np.zeros(5), "pd_gravity", kp, kd, 1e-3).ok
+    suite, probe, executor = suite_factory(
+        {"controller": {"control_law": "pd_gravity", "kp": kp.tolist(), "kd": kd.tolist()}})
+    t, e = track_section_iv(suite, probe, executor)
+    # Converges: the error at 2 s is a small fraction of the peak and below 1e-3.
+    assert e[np.argmin(np.abs(t - 2.0))] < 1e-3
+    assert e[np.argmin(np.abs(t - 2.0))] < 0.1 * e.max()
+
+
+def test_unplug_tail_while_holding(suite_factory) -> None:
+    suite, probe, executor = suite_factory()
+    wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
+    old_id = probe.models[-1].configuration_id
+    result = call(executor, probe.sim_command,
+                  SimCommand.Request(command=SimCommand.Request.UNPLUG_TAIL))
+    assert result.success, result.message
+    wait(executor, lambda: probe.chains and len(probe.chains[-1].modules) == 4, 20.0,
+         "a 4-module chain", suite)
+    wait(executor, lambda: holding(probe, 4), 20.0, "the controller to hold the 4-module arm",
+         suite)
+    new_id = probe.models[-1].configuration_id
+    assert new_id != old_id and probe.models[-1].joint_names == [f"joint_{k}" for k in
+                                                                  range(1, 5)]
+    # Once the controller states the new configuration, it never goes back to the old model.
+    first_new = next(i for i, s in enumerate(probe.states) if s.configuration_id == new_id)
+    assert all(s.configuration_id != old_id for s in probe.states[first_new:])
+    # Stable: hold for 1 s of simulated time; the arm stays close to where it was held.
+    probe.states.clear()
+    wait(executor, lambda: len(probe.states) > 1000, 30.0, "1 s of holding", suite)
+    errors = [s.error_norm for s in probe.states if s.configuration_id == new_id]
+    assert max(errors) < 0.05 and all(np.isfinite(errors))
+
+
+def test_corrupt_blob_gives_diagnostic_and_recovers(suite_factory) -> None:
+    suite, probe, executor = suite_factory()
+    wait(executor, lambda: bool(probe.models), 60.0, "a model", suite)
+    uid = probe.chains[-1].modules[2].uid
+    chains_before = len(probe.chains)
+    result = call(executor, probe.sim_command,
+                  SimCommand.Request(command=SimCommand.Request.CORRUPT_BLOB, position=2))
+    assert result.success
+    wait(executor, lambda: probe.status is not None and probe.status.state == BusStatus.FAULT,
+         10.0, "a FAULT bus status", suite)
+    wait(executor, lambda: any(d.level == DiagnosticStatus.ERROR and f"{uid:#018x}" in d.name
+                               for d in probe.diagnostics), 10.0, "a diagnostic naming the module",
+         suite)
+    assert len(probe.chains) == chains_before  # no chain published for the faulty bus
+    # The controller does not use a model the bus no longer confirms.
+    wait(executor, lambda: probe.state is not None and probe.state.state not in (
+        ControllerState.HOLDING, ControllerState.TRACKING), 10.0, "the controller to stop", suite)
+    call(executor, probe.sim_command,
+         SimCommand.Request(command=SimCommand.Request.REPAIR_BLOB, position=2))
+    wait(executor, lambda: probe.status.state == BusStatus.COMPLETE, 10.0, "COMPLETE again", suite)
+    wait(executor, lambda: holding(probe, 5), 20.0, "the controller to hold again", suite)
+
+
+def test_stale_joint_states_give_zero_effort(suite_factory) -> None:
+    suite, probe, executor = suite_factory()
+    wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
+    sim = suite.procs[0]
+    os.kill(sim.pid, signal.SIGSTOP)  # the simulator (and its joint states) freeze
+    try:
+        frozen = time.monotonic()
+        wait(executor, lambda: any(t > frozen and np.all(c == 0.0) and c.size == 5
+                                   for t, c in probe.commands), 5.0, "zero effort")
+        first_zero = min(t for t, c in probe.commands if t > frozen and np.all(c == 0.0))
+        # state_timeout_ms is 50 ms; allow DDS and scheduling latency on 2 cores.
+        assert first_zero - frozen < 0.5
+        wait(executor, lambda: "stale" in probe.state.message, 5.0, "a 'stale' controller state")
+    finally:
+        os.kill(sim.pid, signal.SIGCONT)
