@@ -138,11 +138,23 @@ def call(executor, client, request, timeout: float = 10.0):
 def track_section_iv(suite, probe, executor) -> tuple[np.ndarray, np.ndarray]:
     """Send the Section IV goal and record 2 s; returns (reference_time, error norm)."""
     wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
+    # Home to q = 0 first (the arm hung under zero torque before the controller took it).
+    result = call(executor, probe.move_to, MoveTo.Request(positions=[0.0] * 5, duration=0.5))
+    assert result.success, result.message
+    wait(executor, lambda: probe.state.state == ControllerState.TRACKING
+         and 1.0 <= probe.state.reference_time, 30.0, "homing", suite)
     probe.states.clear()
     result = call(executor, probe.move_to, MoveTo.Request(positions=Q_FINAL, duration=1.0))
     assert result.success, result.message
+    # States of the homing reference may still be in flight: the new one restarts at 0.
     wait(executor, lambda: any(s.state == ControllerState.TRACKING and s.reference_time >= 2.0
+                               and abs(np.array(s.q_ref)[0] - Q_FINAL[0]) < 1e-12
                                for s in probe.states), 60.0, "2 s of tracking", suite)
+    start = next(i for i, s in enumerate(probe.states) if s.reference_time < 0.5)
+    probe.states[:] = probe.states[start:]
+    # The executor serves one callback at a time: let the true states catch up.
+    last = max(s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in probe.states)
+    wait(executor, lambda: max(probe.truth, default=0) >= last, 30.0, "the true states", suite)
     rows = []
     for s in probe.states:
         stamp = s.header.stamp.sec * 10**9 + s.header.stamp.nanosec

@@ -16,7 +16,8 @@ reference. The runs:
    q̇, 0.3 on u);
 3. through ROS at 1 kHz, PD+g with the paper's Kp and a Kd the stability
    check accepts (the paper's Kd = 30 is refused; the refusal is printed);
-4. the same motion in the library with the paper's exact gains and the
+4. the same PD+g with the paper's noise, for the comparison with run 2;
+5. the same motion in the library with the paper's exact gains and the
    control law evaluated at 20 kHz, as the paper's continuous-time
    simulation did, both laws, with and without noise.
 
@@ -120,6 +121,9 @@ class Recorder(Node):
         self.recording = False
         self.truth: dict[int, np.ndarray] = {}
         self.refs: dict[int, tuple[np.ndarray, float]] = {}
+        self.latest_reference_time = 0.0
+        self.last_ref_stamp = 0
+        self.last_truth_stamp = 0
         self.create_subscription(RobotModelMsg, "modrobot/model", self._on_model, LATCHED_QOS)
         self.create_subscription(ControllerState, "modrobot_controller/state", self._on_state,
                                  RECORD_QOS)
@@ -135,11 +139,14 @@ class Recorder(Node):
         if self.recording and msg.state == ControllerState.TRACKING:
             stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             self.refs[stamp] = (np.array(msg.q_ref), msg.reference_time)
+            self.latest_reference_time = max(self.latest_reference_time, msg.reference_time)
+            self.last_ref_stamp = max(self.last_ref_stamp, stamp)
 
     def _on_truth(self, msg: JointState) -> None:
         if self.recording:
             stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             self.truth[stamp] = np.array(msg.position)
+            self.last_truth_stamp = max(self.last_truth_stamp, stamp)
 
 
 def spin_until(executor, predicate, timeout: float, suite: Suite | None = None) -> bool:
@@ -151,6 +158,77 @@ def spin_until(executor, predicate, timeout: float, suite: Suite | None = None) 
         if suite is not None:
             suite.check_alive()
     return predicate()
+
+
+def move(executor, recorder: Recorder, suite: Suite, positions: list[float],
+         duration: float) -> None:
+    """Call the controller's move_to and wait until it is tracking the new goal."""
+    future = recorder.move_to.call_async(MoveTo.Request(positions=positions, duration=duration))
+    if not spin_until(executor, future.done, 10.0, suite) or not future.result().success:
+        why = future.result().message if future.done() else "no answer"
+        raise RuntimeError(f"move_to {positions} was refused: {why}")
+    # Wait for the first state of the new reference (its reference time restarts);
+    # states of the previous reference still in flight are not recorded.
+    spin_until(executor, lambda: recorder.state.state == ControllerState.TRACKING
+               and recorder.state.reference_time < 0.5, 10.0, suite)
+    recorder.refs.clear()
+    recorder.truth.clear()
+    recorder.latest_reference_time = 0.0
+
+
+#: A run whose motion is interrupted (e.g. joint states stale on a loaded
+#: machine, so the controller drops to its safe state) is repeated this often.
+MAX_ATTEMPTS = 3
+
+
+def record_motion(executor, recorder: Recorder, suite: Suite, label: str, nq: int) -> bool:
+    """Home to q = 0, then record the Section IV motion; False if tracking was interrupted.
+
+    The arm hung under zero torque until the controller took it, so it is homed
+    first and the motion starts from 0 as in the paper.
+    """
+    recorder.recording = False
+    recorder.refs.clear()
+    recorder.truth.clear()
+    recorder.latest_reference_time = 0.0
+    recorder.last_ref_stamp = recorder.last_truth_stamp = 0
+
+    def tracking() -> bool:
+        return recorder.state.state == ControllerState.TRACKING
+
+    say(f"  {label}: homing to q = 0")
+    move(executor, recorder, suite, [0.0] * nq, 1.0)
+    spin_until(executor, lambda: not tracking() or recorder.state.reference_time >= 1.5, 30.0,
+               suite)
+    if not tracking():
+        return False
+    say(f"  {label}: sending the Section IV goal q_f = {list(experiments.Q_FINAL)} in "
+        f"{experiments.T_MOTION:g} s")
+    move(executor, recorder, suite, list(experiments.Q_FINAL), experiments.T_MOTION)
+    recorder.recording = True
+
+    def recorded() -> bool:
+        # Both streams must have caught up: the executor serves one callback at a
+        # time, so the true states may lag the controller's.
+        return (recorder.latest_reference_time >= experiments.T_RECORD
+                and recorder.last_truth_stamp >= recorder.last_ref_stamp)
+
+    next_report = 0.5
+    deadline = time.monotonic() + 60.0
+    while not recorded() and time.monotonic() < deadline:
+        executor.spin_once(timeout_sec=0.02)
+        if not tracking() and recorder.latest_reference_time < experiments.T_RECORD:
+            return False
+        latest = recorder.latest_reference_time
+        if latest >= next_report:
+            suite.check_alive()
+            say(f"  {label}: t = {latest:.1f} s, measured error norm "
+                f"{recorder.state.error_norm:.4f}")
+            next_report += 0.5
+    recorder.recording = False
+    if not recorded():
+        raise RuntimeError("the motion was not recorded within 60 s")
+    return True
 
 
 def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Sequence[float],
@@ -188,31 +266,19 @@ def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Seque
         if not spin_until(executor, holding, 20.0, suite):
             msg = recorder.state.message if recorder.state is not None else "no state"
             raise RuntimeError(f"the controller did not hold the arm: {msg}")
-        say(f"  {label}: controller holds the arm ({recorder.state.law}); sending the Section IV "
-            f"goal")
+        # The arm hung under zero torque until the controller took it: home it to
+        # q = 0 first, so the Section IV motion starts from 0 as in the paper.
+        say(f"  {label}: controller holds the arm ({recorder.state.law})")
         recorder.move_to.wait_for_service(timeout_sec=10.0)
-        recorder.recording = True
-        future = recorder.move_to.call_async(MoveTo.Request(
-            positions=list(experiments.Q_FINAL), duration=experiments.T_MOTION))
-        if not spin_until(executor, future.done, 10.0, suite) or not future.result().success:
-            why = future.result().message if future.done() else "no answer"
-            raise RuntimeError(f"move_to was refused: {why}")
-
-        def recorded() -> bool:
-            return any(t >= experiments.T_RECORD for _, t in recorder.refs.values())
-
-        next_report = 0.5
-        deadline = time.monotonic() + 60.0
-        while not recorded() and time.monotonic() < deadline:
-            executor.spin_once(timeout_sec=0.02)
-            suite.check_alive()
-            latest = max((t for _, t in recorder.refs.values()), default=0.0)
-            if latest >= next_report:
-                say(f"  {label}: t = {latest:.1f} s, error norm {recorder.state.error_norm:.4f}")
-                next_report += 0.5
-        recorder.recording = False
-        if not recorded():
-            raise RuntimeError("the motion was not recorded within 60 s")
+        for attempt in range(1, MAX_ATTEMPTS + 1):
+            if record_motion(executor, recorder, suite, label, len(model.joint_names)):
+                break
+            why = recorder.state.message if recorder.state is not None else "no state"
+            say(f"  {label}: the controller left tracking ({why}); attempt {attempt} of "
+                f"{MAX_ATTEMPTS} discarded")
+        else:
+            raise RuntimeError(f"the motion was interrupted {MAX_ATTEMPTS} times; see the logs in "
+                               f"{log_dir}")
     finally:
         executor.remove_node(recorder)
         recorder.destroy_node()
@@ -227,6 +293,10 @@ def _join(recorder: Recorder, law: str, noise: bool) -> Run:
     stamps = sorted(s for s in recorder.refs if s in recorder.truth)
     rows = [(recorder.refs[s][1], recorder.refs[s][0], recorder.truth[s]) for s in stamps
             if recorder.refs[s][1] <= experiments.T_RECORD + 1e-9]
+    if len(rows) < 100:
+        raise RuntimeError(f"only {len(rows)} reference samples could be paired with true "
+                           f"joint states ({len(recorder.refs)} references, "
+                           f"{len(recorder.truth)} states)")
     t = np.array([r[0] for r in rows])
     return Run(law=law, noise=noise, rate_hz=1000.0, through_ros=True, t=t,
                q_r=np.array([r[1] for r in rows]), q=np.array([r[2] for r in rows]))
@@ -275,9 +345,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     say(f"  PD+g through ROS uses Kp = 250 and Kd = {np.round(kd_pd, 3).tolist()}")
 
     runs: list[Run] = []
-    plan = [("run 1/3 computed torque", "computed_torque", False, kp, kd_paper),
-            ("run 2/3 computed torque + noise", "computed_torque", True, kp, kd_paper),
-            ("run 3/3 PD+g", "pd_gravity", False, kp, kd_pd)]
+    plan = [("run 1/4 computed torque", "computed_torque", False, kp, kd_paper),
+            ("run 2/4 computed torque + noise", "computed_torque", True, kp, kd_paper),
+            ("run 3/4 PD+g", "pd_gravity", False, kp, kd_pd),
+            ("run 4/4 PD+g + noise", "pd_gravity", True, kp, kd_pd)]
     try:
         for k, (label, law, noise, kp_run, kd_run) in enumerate(plan):
             runs.append(ros_run(label, law, noise=noise, kp=kp_run, kd=kd_run, domain_id=domain,
