@@ -13,7 +13,7 @@ SHELL := bash
 # Each recipe line runs in its own shell: source the workspace environment first.
 IN_ENV := . scripts/env.sh;
 
-# The demo command; `make demo ARGS=...` appends ARGS. Lead: change this one line.
+# The demo command; `make demo ARGS=...` appends ARGS.
 DEMO_CMD := modrobot_demo
 
 .PHONY: setup demo test bench clean
