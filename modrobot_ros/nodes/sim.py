@@ -62,11 +62,12 @@ COMMAND_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
 class SimNode(Node):
     """ROS adapter around :class:`modrobot_ros.sim_bus.SimBus`."""
 
-    def __init__(self) -> None:
-        super().__init__("modrobot_sim")
+    def __init__(self, **kwargs) -> None:
+        super().__init__("modrobot_sim", **kwargs)
         # Declare all parameters.
-        assembly = declare(self, "assembly", default_assembly_path(),
-                           "assembly YAML file to simulate (default: the paper's [b-a-b-a-c])")
+        assembly = declare(self, "assembly", "",
+                           "assembly YAML file to simulate; empty: the installed "
+                           "config/assemblies/paper_babac.yaml") or default_assembly_path()
         rate_hz = declare(self, "rate_hz", 1000.0, "simulation and joint_states rate, Hz")
         substep_us = declare(self, "substep_us", 100.0, "RK4 integration sub-step, µs")
         timeout_ms = declare(self, "command_timeout_ms", 50.0,

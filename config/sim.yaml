@@ -1,0 +1,16 @@
+# modrobot_sim parameters: exactly the node's defaults (test_config_files.py checks it).
+# Use with: modrobot_sim --ros-args --params-file config/sim.yaml
+modrobot_sim:
+  ros__parameters:
+    assembly: ""                  # assembly file; empty = the installed config/assemblies/paper_babac.yaml
+    rate_hz: 1000.0               # simulation and joint_states rate, Hz
+    substep_us: 100.0             # RK4 sub-step, us (FJ/m ~ 2e3 1/s makes the arm stiff)
+    command_timeout_ms: 50.0      # no command for this long: zero torque, ms
+    sigma_q: 0.0                  # measurement noise on q, rad or m (the paper: 0.03)
+    sigma_dq: 0.0                 # measurement noise on dq, rad/s or m/s (the paper: 0.03)
+    sigma_u: 0.0                  # input disturbance, N m or N (the paper: 0.3)
+    seed: 0                       # noise seed
+    heartbeat_period_s: 0.2       # modules' announcement period, s
+    topic_prefix: modrobot        # prefix of the bus topics
+    lockstep: true                # apply the command answering the last state in each cycle
+    lockstep_timeout_ms: 20.0     # longest wait for that command, ms
