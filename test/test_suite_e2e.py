@@ -37,7 +37,7 @@ from modrobot_ros.nodes.conversions import model_from_msg
 from modrobot_ros.nodes.demo import Suite
 from modrobot_ros.synthesis import synthesize
 from reference_model import ReferenceArm
-from ros_helpers import domain_id_for, spin_until
+from ros_helpers import domain_id_for
 
 PAPER = "config/assemblies/paper_babac.yaml"
 Q_FINAL = [0.2, 0.4, 0.6, 0.8, 0.1]

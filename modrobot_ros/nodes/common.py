@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Any
+from typing import Any, Callable
 
+import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
+from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
-from modrobot_ros.yaml_paths import default_assembly_path  # noqa: F401  (re-exported)
 
 #: State-like topics late joiners need (chain, model, robot_description, bus status):
 #: transient local, reliable, keep last 1 (as nav2's amcl_pose_qos).
@@ -23,3 +24,25 @@ def declare(node: Node, name: str, default: Any, description: str, *,
     node.declare_parameter(name, default, ParameterDescriptor(description=description,
                                                               read_only=read_only))
     return node.get_parameter(name).value
+
+
+def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
+             executor: Callable[[], Any] | None = None) -> None:
+    """The Jazzy ``main()`` of every node: init, spin, shut down on Ctrl-C or external shutdown.
+
+    :param factory: builds the node (after ``rclpy.init``).
+    :param args: command-line arguments for ``rclpy.init`` (``--ros-args ...``).
+    :param executor: builds the executor to spin with; default rclpy's global
+        single-threaded executor.
+    """
+    rclpy.init(args=args)
+    node = None
+    try:
+        node = factory()
+        rclpy.spin(node, executor=None if executor is None else executor())
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    finally:
+        if node is not None:
+            node.destroy_node()
+        rclpy.try_shutdown()

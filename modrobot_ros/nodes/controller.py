@@ -39,10 +39,8 @@ import array
 import time
 
 import numpy as np
-import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -56,7 +54,7 @@ from modrobot_msgs.srv import MoveTo
 from modrobot_ros.controller import ControllerConfig, ControllerCore, ControlOutput, Reason
 from modrobot_ros.errors import ModRobotError, ValidationError
 from modrobot_ros.model import RobotModel
-from modrobot_ros.nodes.common import LATCHED_QOS, declare
+from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node
 from modrobot_ros.nodes.conversions import model_from_msg
 from modrobot_ros.trajectory import TrajectoryPoint
 
@@ -282,17 +280,7 @@ class ControllerNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ControllerNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ControllerNode, args)
 
 
 if __name__ == "__main__":

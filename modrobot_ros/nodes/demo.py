@@ -52,7 +52,6 @@ from modrobot_ros import control, experiments
 from modrobot_ros.experiments import Run
 from modrobot_ros.model import RobotModel
 from modrobot_ros.nodes.common import LATCHED_QOS
-from modrobot_ros.nodes.conversions import model_from_msg
 from modrobot_ros.report import comparison_notes, format_table, plot_runs
 
 RECORD_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,

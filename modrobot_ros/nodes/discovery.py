@@ -17,9 +17,7 @@ from __future__ import annotations
 
 import time
 
-import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 
 from modrobot_msgs.msg import BusStatus, ModuleChain
@@ -27,7 +25,7 @@ from modrobot_msgs.srv import Rescan
 from modrobot_ros.bus import open_bus
 from modrobot_ros.discovery import BusState, ChainAssembler, Evaluation
 from modrobot_ros.errors import ModRobotError
-from modrobot_ros.nodes.common import LATCHED_QOS, declare
+from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node
 from modrobot_ros.nodes.conversions import chain_to_msg
 
 #: How often a persisting fault is re-reported on /diagnostics, s.
@@ -141,17 +139,7 @@ class DiscoveryNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = DiscoveryNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(DiscoveryNode, args)
 
 
 if __name__ == "__main__":

@@ -18,8 +18,6 @@ parameters ``base_xyz``, ``base_rpy`` (URDF roll-pitch-yaw) and ``gravity``.
 from __future__ import annotations
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from std_msgs.msg import String
 
@@ -29,7 +27,7 @@ from modrobot_msgs.srv import ComputeDynamics, ForwardKinematics
 from modrobot_ros.errors import ModRobotError
 from modrobot_ros.library import parse_base
 from modrobot_ros.model_service import ServedModel, build_served_model
-from modrobot_ros.nodes.common import LATCHED_QOS, declare
+from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node
 from modrobot_ros.nodes.conversions import model_to_msg, pose_from_matrix
 
 
@@ -115,17 +113,7 @@ class ModelNode(Node):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = ModelNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(ModelNode, args)
 
 
 if __name__ == "__main__":

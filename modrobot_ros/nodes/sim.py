@@ -35,8 +35,6 @@ from __future__ import annotations
 import time
 
 import numpy as np
-import rclpy
-from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
@@ -47,7 +45,7 @@ from modrobot_msgs.msg import ModuleAnnouncement
 from modrobot_msgs.srv import SimCommand
 from modrobot_ros.bus.topics import ANNOUNCE_QOS, ANNOUNCE_TOPIC, REQUEST_QOS, REQUEST_TOPIC
 from modrobot_ros.errors import ModRobotError
-from modrobot_ros.nodes.common import declare
+from modrobot_ros.nodes.common import declare, run_node
 from modrobot_ros.yaml_paths import default_assembly_path
 from modrobot_ros.sim_bus import SimBus
 
@@ -220,17 +218,7 @@ def _header(stamp):
 
 
 def main(args=None) -> None:
-    rclpy.init(args=args)
-    node = None
-    try:
-        node = SimNode()
-        rclpy.spin(node)
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    finally:
-        if node is not None:
-            node.destroy_node()
-        rclpy.try_shutdown()
+    run_node(SimNode, args)
 
 
 if __name__ == "__main__":
