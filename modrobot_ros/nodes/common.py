@@ -1,7 +1,8 @@
-"""Helpers shared by the nodes: parameter declaration and QoS profiles."""
+"""Helpers shared by the nodes: parameter declaration, QoS profiles and ``main()``."""
 
 from __future__ import annotations
 
+import sys
 from typing import Any, Callable
 
 import rclpy
@@ -10,6 +11,7 @@ from rclpy.executors import ExternalShutdownException
 from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
+from modrobot_ros.errors import ModRobotError
 
 #: State-like topics late joiners need (chain, model, robot_description, bus status):
 #: transient local, reliable, keep last 1 (as nav2's amcl_pose_qos).
@@ -26,23 +28,31 @@ def declare(node: Node, name: str, default: Any, description: str, *,
     return node.get_parameter(name).value
 
 
-def run_node(factory: Callable[[], Node], args: list[str] | None = None, *,
+def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, name: str,
              executor: Callable[[], Any] | None = None) -> None:
     """The Jazzy ``main()`` of every node: init, spin, shut down on Ctrl-C or external shutdown.
 
     :param factory: builds the node (after ``rclpy.init``).
     :param args: command-line arguments for ``rclpy.init`` (``--ros-args ...``).
+    :param name: the node's name, for the start-up error log.
     :param executor: builds the executor to spin with; default rclpy's global
         single-threaded executor.
     """
     rclpy.init(args=args)
     node = None
+    failed = False
     try:
         node = factory()
         rclpy.spin(node, executor=None if executor is None else executor())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
+    except (ModRobotError, ValueError) as err:
+        # A bad parameter or file at start-up: one clear line, not a traceback.
+        rclpy.logging.get_logger(name).fatal(f"cannot start: {err}")
+        failed = True
     finally:
         if node is not None:
             node.destroy_node()
         rclpy.try_shutdown()
+    if failed:
+        sys.exit(2)

@@ -280,7 +280,7 @@ class ControllerNode(Node):
 
 
 def main(args=None) -> None:
-    run_node(ControllerNode, args)
+    run_node(ControllerNode, args, name="modrobot_controller")
 
 
 if __name__ == "__main__":

@@ -139,7 +139,7 @@ class DiscoveryNode(Node):
 
 
 def main(args=None) -> None:
-    run_node(DiscoveryNode, args)
+    run_node(DiscoveryNode, args, name="modrobot_discovery")
 
 
 if __name__ == "__main__":

@@ -113,7 +113,7 @@ class ModelNode(Node):
 
 
 def main(args=None) -> None:
-    run_node(ModelNode, args)
+    run_node(ModelNode, args, name="modrobot_model")
 
 
 if __name__ == "__main__":

@@ -218,7 +218,7 @@ def _header(stamp):
 
 
 def main(args=None) -> None:
-    run_node(SimNode, args)
+    run_node(SimNode, args, name="modrobot_sim")
 
 
 if __name__ == "__main__":
