@@ -139,3 +139,37 @@ def test_publish_and_receive_over_fast_dds(ros_context):
 def test_joint_type_constants(value, constant):
     # msg_defs/msg/JointParameters.msg fixes these; the blob codec and nodes rely on them.
     assert getattr(JointParameters, constant) == value
+
+
+def test_model_message_round_trip_and_bad_values() -> None:
+    """RobotModel carries the synthesis exactly; broken messages give ModelError, not a crash."""
+    import copy
+
+    import numpy as np
+    from builtin_interfaces.msg import Time
+
+    from modrobot_ros.errors import ModelError
+    from modrobot_ros.library import load_assembly
+    from modrobot_ros.model import RobotModel
+    from modrobot_ros.nodes.conversions import model_from_msg, model_to_msg
+    from modrobot_ros.synthesis import synthesize
+
+    dh = synthesize(load_assembly("config/assemblies/paper_babac.yaml"))
+    msg = model_to_msg(dh, "abc", Time())
+    rebuilt = model_from_msg(msg)
+    q = np.array([0.2, 0.4, 0.6, 0.8, 0.1])
+    # Field copies only: the rebuilt model computes the same numbers to the last bit.
+    assert np.array_equal(RobotModel(rebuilt).inverse_dynamics(q, q, q),
+                          RobotModel(dh).inverse_dynamics(q, q, q))
+    bad_cases = []
+    m = copy.deepcopy(msg); m.dh[2].inertia_com = [1.0, 1.0, 5.0, 0.0, 0.0, 0.0]; bad_cases.append(m)
+    m = copy.deepcopy(msg); m.dh[2].mass = -1.0; bad_cases.append(m)
+    m = copy.deepcopy(msg); m.dh[1].a = float("nan"); bad_cases.append(m)
+    m = copy.deepcopy(msg); m.dh.pop(); bad_cases.append(m)
+    m = copy.deepcopy(msg); m.dh[3].joint_type = 7; bad_cases.append(m)
+    for bad in bad_cases:
+        try:
+            model_from_msg(bad)
+        except ModelError:
+            continue
+        raise AssertionError("a broken RobotModel message was accepted")

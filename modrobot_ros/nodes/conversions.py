@@ -14,7 +14,8 @@ from modrobot_msgs.msg import (DHParameters, JointParameters, ModuleChain, Modul
 from modrobot_ros.discovery import Chain
 from modrobot_ros.errors import ModelError
 from modrobot_ros.frames import rot_z
-from modrobot_ros.records import JointParams, JointType, PartParams, inertia_from_six, inertia_to_six
+from modrobot_ros.records import (INERTIA_RTOL, JointParams, JointType, PartParams,
+                                  inertia_from_six, inertia_to_six)
 from modrobot_ros.synthesis import FIXED, DHLink, DHModel, JointInfo, joint_name
 
 _JOINT_CODES = {JointType.REVOLUTE: JointParameters.REVOLUTE,
@@ -82,6 +83,17 @@ def _frozen(a) -> np.ndarray:
     return a
 
 
+def _check_body(row: int, mass: float, inertia_com: np.ndarray) -> None:
+    """A link's mass and tensor about its centre of mass must describe a rigid body."""
+    if mass < 0:
+        raise ModelError(f"D-H row {row}: mass (={mass}) must be >= 0")
+    moments = np.linalg.eigvalsh(inertia_com)
+    tol = INERTIA_RTOL * max(float(np.sum(np.abs(moments))), 1e-300)
+    if moments[0] < -tol or moments[0] + moments[1] < moments[2] - tol:
+        raise ModelError(f"D-H row {row}: principal moments {moments.tolist()} about the centre "
+                         f"of mass are not those of a rigid body (>= 0, I1 + I2 >= I3)")
+
+
 def model_from_msg(msg: RobotModel) -> DHModel:
     """Rebuild the :class:`DHModel` a RobotModel message describes.
 
@@ -113,6 +125,7 @@ def model_from_msg(msg: RobotModel) -> DHModel:
             raise ModelError(f"D-H row {i} has non-finite values")
         com = np.array(row.com, dtype=np.float64)
         inertia_com = inertia_from_six(row.inertia_com)
+        _check_body(i, row.mass, inertia_com)
         inertia_origin = inertia_com + row.mass * (float(com @ com) * np.eye(3) - np.outer(com, com))
         links.append(DHLink(a=row.a, alpha=row.alpha, p=row.p, n=row.n, gamma=row.gamma,
                             joint_type=_DH_TYPES[row.joint_type], joint=row.joint, phi=row.phi,
