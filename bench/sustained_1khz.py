@@ -1,0 +1,206 @@
+"""Sustained 1 kHz: does modrobot_controller answer every joint state within one period?
+
+Question (issue 5, benchmark 3): with joint states arriving at 1 kHz for 60 s,
+what fraction of them does the controller (another process, its own
+``main()``) answer within one period (1 ms from the send of the joint state to
+the arrival of its effort command here), and how are the answer latency and
+the spacing of the commands distributed?
+
+Set-up: the measuring side of ``bench/loop_latency.py`` (model, COMPLETE bus
+status, the simulator's QoS), but free-running: a joint state is published at
+every 1 ms slot whether or not the previous one was answered, like a driver
+or the simulator with ``lockstep: false``. Each joint state's positions
+differ (q0 plus 1e-7 rad per cycle on joint 1), so each gives its own effort;
+the controller's ``~/state`` (stamped with the joint state it used, carrying
+the effort it sent) tells which joint state each command answered. A joint
+state with no matching command was dropped (best-effort, depth 1: a newer one
+replaced it while the controller was busy) and counts as not answered. The
+same run is then repeated with the bare relay of ``bench/loop_latency.py``
+(it answers with the positions themselves) as the floor, unless
+``--no-relay``.
+
+The source's own timing is reported too: Python wakes up late now and then,
+and a slot missed by more than a period is skipped (not published).
+
+Run: ``. scripts/env.sh && python bench/sustained_1khz.py`` (2 min; ``--seconds``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import statistics
+import sys
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+
+from loop_latency import (EXECUTORS, STATE_TIMEOUT_MS, Probe, Q0, controller_command,  # noqa: E402
+                          cpu_seconds, default_domain_id, relay_command, start_child, stop_child)
+
+#: Latency histogram bin edges, µs (the last bin is open).
+LATENCY_EDGES_US = (0, 100, 200, 300, 400, 500, 600, 700, 800, 900, 1000, 1500, 2000, 5000)
+#: Command spacing deviation bin edges, µs (|spacing - period|).
+SPACING_EDGES_US = (0, 50, 100, 200, 300, 500, 1000, 2000)
+BAR = 50
+
+
+def stream(probe: Probe, seconds: float, period_s: float, *, key) -> dict:
+    """Publish a joint state every ``period_s`` for ``seconds``; match the answers.
+
+    :param key: ``key(sent_q_bytes, stamp_ns) -> answer key``: how an answer
+        is recognised; the answers are matched to what was sent after the run.
+    :return: send times, answer latencies (ns, None when unanswered) and
+        source statistics.
+    """
+    cycles = int(round(seconds / period_s))
+    probe.commands, probe.states = [], []
+    sent_ns: list[int] = []
+    keys: list[bytes | int] = []
+    skipped = 0
+    late_us: list[float] = []
+    start = time.monotonic() + 0.05
+    q = np.array(Q0, dtype=np.float64)
+    for k in range(cycles):
+        deadline = start + k * period_s
+        probe.spin_until(deadline)
+        late = time.monotonic() - deadline
+        if late > period_s:
+            skipped += 1  # the source itself missed this slot by more than a period
+            continue
+        late_us.append(late * 1e6)
+        q[0] = Q0[0] + 1e-7 * k
+        sent, stamp = probe.publish_state(q.tolist())
+        sent_ns.append(sent)
+        keys.append(key(q.tobytes(), stamp))
+    probe.spin_until(time.monotonic() + 0.5)  # the last answers
+    return {"sent_ns": sent_ns, "keys": keys, "skipped": skipped, "late_us": late_us,
+            "commands": probe.commands, "states": probe.states, "cycles": cycles}
+
+
+def match(run: dict, *, by_state: bool) -> tuple[list[float | None], list[int]]:
+    """Latency in µs of each sent joint state's answer (None: none), and command arrivals."""
+    commands = run["commands"]
+    if by_state:
+        # ~/state carries the joint state's stamp and the effort sent for it.
+        effort_to_stamp = {effort: stamp for stamp, effort in run["states"]}
+        answer_of = {}
+        for arrival, data in commands:
+            stamp = effort_to_stamp.get(data)
+            if stamp is not None:
+                answer_of.setdefault(stamp, arrival)
+    else:
+        answer_of = {}
+        for arrival, data in commands:
+            answer_of.setdefault(data, arrival)
+    latencies = []
+    for sent, key in zip(run["sent_ns"], run["keys"]):
+        arrival = answer_of.get(key)
+        latencies.append(None if arrival is None else (arrival - sent) * 1e-3)
+    return latencies, [arrival for arrival, _ in commands]
+
+
+def histogram(values: list[float], edges: tuple[float, ...], total: int, *, unit: str) -> str:
+    counts = np.histogram(values, bins=list(edges) + [np.inf])[0]
+    lines = []
+    for lo, hi, c in zip(edges, list(edges[1:]) + [np.inf], counts):
+        label = f"{lo:>5g}-{hi:<5g}" if np.isfinite(hi) else f"   >= {lo:<5g}"
+        bar = "#" * int(round(BAR * c / max(total, 1)))
+        lines.append(f"    {label} {unit} {c:>7} {100 * c / max(total, 1):6.2f} % {bar}")
+    return "\n".join(lines)
+
+
+def report(name: str, run: dict, latencies: list[float | None], arrivals: list[int],
+           period_s: float, cpu: float) -> float:
+    period_us = period_s * 1e6
+    sent = len(latencies)
+    answered = [v for v in latencies if v is not None]
+    within = sum(v <= period_us for v in answered)
+    lost = sent - len(answered)
+    fraction = within / max(sent, 1)
+    print(f"\n{name}: {sent} joint states sent in {run['cycles']} slots "
+          f"({run['skipped']} slots skipped by the source), child cpu {cpu * 100:.1f} % of a core")
+    print(f"  answered within one period ({period_us:g} us): {within} = {fraction * 100:.3f} %; "
+          f"answered later: {len(answered) - within}; never answered (dropped): {lost}")
+    if answered:
+        print(f"  answer latency us: median {statistics.median(answered):.1f}  p99 "
+              f"{np.percentile(answered, 99):.1f}  p99.9 {np.percentile(answered, 99.9):.1f}  "
+              f"max {max(answered):.1f}")
+        print("  answer latency histogram (share of joint states sent):")
+        print(histogram(answered, LATENCY_EDGES_US, sent, unit="us"))
+        print(f"    never answered {lost:>7} {100 * lost / max(sent, 1):6.2f} %")
+    spacing = np.diff(np.asarray(arrivals, dtype=np.int64)) * 1e-3
+    if spacing.size:
+        dev = np.abs(spacing - period_us)
+        print(f"  command spacing jitter |spacing - {period_us:g} us|: median "
+              f"{np.median(dev):.1f}  p99 {np.percentile(dev, 99):.1f}  max {dev.max():.1f} us")
+        print(histogram(dev.tolist(), SPACING_EDGES_US, dev.size, unit="us"))
+    late = run["late_us"]
+    print(f"  source: publish later than its slot by median {statistics.median(late):.1f}  "
+          f"p99 {np.percentile(late, 99):.1f}  max {max(late):.1f} us")
+    return fraction
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    parser.add_argument("--seconds", type=float, default=60.0, help="duration of each run, s")
+    parser.add_argument("--rate-hz", type=float, default=1000.0, help="joint state rate, Hz")
+    parser.add_argument("--executor", choices=EXECUTORS, default="main",
+                        help="executor the controller spins with (main: its own main())")
+    parser.add_argument("--trigger", choices=("joint_state", "timer"), default="joint_state")
+    parser.add_argument("--no-relay", action="store_true", help="skip the relay run")
+    parser.add_argument("--domain-id", type=int, default=None,
+                        help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 190 + pid %% 40)")
+    args = parser.parse_args(argv)
+
+    import rclpy
+    from rclpy.context import Context
+
+    domain_id = args.domain_id if args.domain_id is not None else default_domain_id(190)
+    period_s = 1.0 / args.rate_hz
+    log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"sustained_{os.getpid()}.log"
+    print(f"sustained: {args.seconds:g} s at {args.rate_hz:g} Hz, controller executor "
+          f"'{args.executor}', trigger '{args.trigger}', ROS domain {domain_id}; "
+          f"child logs: {log_path}")
+    print(f"machine: {os.cpu_count()} cores, load average "
+          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} at the start")
+    ctx = Context()
+    rclpy.init(context=ctx, domain_id=domain_id)
+    probe = Probe(ctx, watch_state=True)
+    params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": args.trigger,
+              "rate_hz": repr(args.rate_hz)}
+    runs = [("controller", controller_command(args.executor, params), True)]
+    if not args.no_relay:
+        runs.append(("relay", relay_command(), False))
+    fractions = {}
+    try:
+        for name, command, by_state in runs:
+            proc = start_child(command, domain_id, log_path)
+            try:
+                probe.wait_ready(proc)
+                probe.spin_until(time.monotonic() + 0.5)
+                cpu0, t0 = cpu_seconds(proc.pid), time.monotonic()
+                if by_state:
+                    run = stream(probe, args.seconds, period_s, key=lambda q, stamp: stamp)
+                else:
+                    run = stream(probe, args.seconds, period_s, key=lambda q, stamp: q)
+                cpu = (cpu_seconds(proc.pid) - cpu0) / (time.monotonic() - t0)
+            finally:
+                stop_child(proc)
+                probe.commands = probe.states = None
+            latencies, arrivals = match(run, by_state=by_state)
+            fractions[name] = report(name, run, latencies, arrivals, period_s, cpu)
+    finally:
+        probe.destroy()
+        rclpy.try_shutdown(context=ctx)
+        ctx.destroy()
+    print(f"\nload average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print("answered within one period: " + ", ".join(
+        f"{name} {value * 100:.3f} %" for name, value in fractions.items()))
+
+
+if __name__ == "__main__":
+    main()
