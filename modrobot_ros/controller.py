@@ -55,12 +55,12 @@ from __future__ import annotations
 import enum
 import math
 from dataclasses import dataclass
-from typing import Sequence
+from typing import NamedTuple, Sequence
 
 import numpy as np
+import pinocchio as pin
 
-from modrobot_ros.control import (ControlLaw, check_gains, computed_torque, gain_vector,
-                                  hold_effort, pd_gravity)
+from modrobot_ros.control import ControlLaw, check_gains, gain_vector, hold_effort
 from modrobot_ros.errors import ModelError, ValidationError
 from modrobot_ros.model import RobotModel
 from modrobot_ros.trajectory import PiecewiseQuintic, TrajectoryPoint, quintic
@@ -196,8 +196,26 @@ _EMPTY = np.zeros(0)
 _EMPTY.setflags(write=False)
 
 
-@dataclass(frozen=True)
-class ControlOutput:
+def _vector(values: Sequence[float]) -> np.ndarray:
+    """``values`` (a list, an ``array.array`` of a message, an array) as a 1-D float64 array."""
+    arr = np.asarray(values, dtype=np.float64)
+    return arr if arr.ndim == 1 else arr.reshape(-1)
+
+
+def _all_finite(x: np.ndarray) -> bool:
+    """Are all entries of ``x`` finite?
+
+    ``x @ x`` is finite only if every entry is (a NaN or an infinity makes it
+    NaN or infinite); only when it is not, which includes a harmless overflow
+    of huge finite values, are the entries checked one by one. Three times
+    faster than ``np.isfinite(x).all()`` on a joint vector and six times
+    faster than ``np.all(np.isfinite(x))`` (``bench/control_step.py``,
+    "finiteness check"), and it runs three times per step.
+    """
+    return math.isfinite(x.dot(x)) or bool(np.isfinite(x).all())
+
+
+class ControlOutput(NamedTuple):
     """The result of one control step, all vectors in the model's joint order.
 
     :ivar effort: the command, N·m or N, shape (N,); zero in safe states. With
@@ -213,6 +231,10 @@ class ControlOutput:
     :ivar q, dq: the measured state mapped to the model's order (empty when it
         cannot be mapped).
     :ivar reason: the :class:`Reason` for ``state``.
+
+    A named tuple rather than a frozen dataclass: it is made once per control
+    step, and a frozen dataclass takes 1 µs longer to build (``bench/control_step.py``,
+    "building the output").
     """
 
     effort: np.ndarray
@@ -246,8 +268,9 @@ class ControllerCore:
         self.law = ControlLaw(self.config.control_law)
         self._robot: RobotModel | None = None
         self._data = None
+        self._zeros = _EMPTY  # the zero reference velocity and acceleration while holding
         self._configuration_id = ""
-        self._kp = self._kd = self._limits = _EMPTY
+        self._kp = self._kd = self._limits = self._neg_limits = _EMPTY
         # Bus status: None until the first one (then the model is trusted).
         self._bus_complete: bool | None = None
         self._bus_id = ""
@@ -331,17 +354,20 @@ class ControllerCore:
         """
         self._robot = robot
         self._data = robot.create_data()
+        self._zeros = np.zeros(robot.nq)
+        self._zeros.setflags(write=False)
         self._configuration_id = str(configuration_id)
         self._checked = False
         self._fault = ""
         self._perm_key = self._perm = None
         self._disarm()
-        self._kp = self._kd = self._limits = _EMPTY
+        self._kp = self._kd = self._limits = self._neg_limits = _EMPTY
         try:
             self._kp = gain_vector(self.config.kp, robot.nq, "kp")
             self._kd = gain_vector(self.config.kd, robot.nq, "kd")
             limits = self.config.effort_limits or [j.effort_max for j in robot.dh.joints]
             self._limits = gain_vector(limits, robot.nq, "effort_limits")
+            self._neg_limits = -self._limits
         except ModelError as err:
             self._set_fault(Reason.BAD_GAINS, f"configuration {self._configuration_id}: {err}; "
                                               f"torque stays off for this model")
@@ -360,7 +386,7 @@ class ControllerCore:
         self._robot = None
         self._data = None
         self._configuration_id = ""
-        self._kp = self._kd = self._limits = _EMPTY
+        self._kp = self._kd = self._limits = self._neg_limits = _EMPTY
         self._checked = False
         self._fault = ""
         self._perm_key = self._perm = None
@@ -486,8 +512,7 @@ class ControllerCore:
         self._received = float(now)
         names = tuple(names)
         self._last_names = names
-        q = np.asarray(q, dtype=np.float64).reshape(-1)
-        dq = np.asarray(dq, dtype=np.float64).reshape(-1)
+        q, dq = _vector(q), _vector(dq)
         robot = self._robot
         if robot is None:
             self._last_q = None
@@ -504,8 +529,8 @@ class ControllerCore:
             return self._zero(State.HOLDING, Reason.JOINT_NAMES, (
                 f"joint state has names {list(names)} with {q.size} positions and {dq.size} "
                 f"velocities; the model needs exactly {robot.joint_names}; zero effort"))
-        q, dq = q[perm], dq[perm]
-        if not np.all(np.isfinite(q)):
+        q, dq = q[perm], dq[perm]  # copies: the output never aliases the caller's arrays
+        if not _all_finite(q):
             self._disarm()
             self._last_q = None
             return self._zero(State.HOLDING, Reason.NON_FINITE,
@@ -519,7 +544,7 @@ class ControllerCore:
             back = self._last_stamp - float(stamp)
             self._disarm()
         self._last_stamp = float(stamp)
-        if not np.all(np.isfinite(dq)):
+        if not _all_finite(dq):
             self._disarm()
             # q is finite and mapped, so it can be trusted for g(q).
             effort = hold_effort(robot, q, hold_gravity=self.config.hold_gravity, data=self._data)
@@ -554,20 +579,39 @@ class ControllerCore:
             if t >= self._reference.duration:
                 self._set(State.TRACKING, Reason.FINISHED, "reference finished")
         else:
-            q_r, dq_r, ddq_r = self._hold, np.zeros(robot.nq), np.zeros(robot.nq)
-        if self.law is ControlLaw.COMPUTED_TORQUE:
-            effort = computed_torque(robot, q, dq, q_r, dq_r, ddq_r, kp=self._kp, kd=self._kd,
-                                     data=self._data)
-        else:
-            effort = pd_gravity(robot, q, dq, q_r, dq_r, kp=self._kp, kd=self._kd,
-                                data=self._data)
-        if not np.all(np.isfinite(effort)):
+            q_r, dq_r, ddq_r = self._hold, self._zeros, self._zeros
+        error = q_r - q
+        effort = self._law(q, dq, error, dq_r - dq, ddq_r)
+        if not _all_finite(effort):
             self._disarm()
             return self._zero(State.HOLDING, Reason.BAD_EFFORT,
                               f"{self.law.value} gave a non-finite effort {effort.tolist()}; "
                               f"zero effort", q=q, dq=dq)
-        return ControlOutput(np.clip(effort, -self._limits, self._limits), self._state,
-                             self._message, q_r, dq_r, q_r - q, t, q, dq, self._reason)
+        effort.clip(self._neg_limits, self._limits, out=effort)
+        return ControlOutput(effort, self._state, self._message, q_r, dq_r, error, t, q, dq,
+                             self._reason)
+
+    def _law(self, q: np.ndarray, dq: np.ndarray, error: np.ndarray, derror: np.ndarray,
+             ddq_r: np.ndarray) -> np.ndarray:
+        """The effort of the control law on arrays :meth:`update` has validated.
+
+        The expressions of :func:`modrobot_ros.control.computed_torque` and
+        :func:`~modrobot_ros.control.pd_gravity` (Sec. III-C), with
+        ``error = q_r - q`` and ``derror = dq_r - dq``, evaluated in the same
+        order, so the efforts are the same to the last bit. They call Pinocchio
+        directly: through :class:`RobotModel` each call would check the shape
+        and finiteness of every argument again, which costs more than the law
+        itself (``bench/control_step.py``: 4 of its 5 µs).
+
+        :return: a new array, the unclipped effort in the model's joint order.
+        """
+        robot = self._robot
+        if self.law is ControlLaw.COMPUTED_TORQUE:
+            # NE_mod(q, dq, v) = M v + C dq + g + FJ dq (RobotModel.inverse_dynamics).
+            v = ddq_r + self._kp * error + self._kd * derror
+            return pin.rnea(robot.pin_model, self._data, q, dq, v) + robot.friction * dq
+        return self._kp * error + self._kd * derror + pin.computeGeneralizedGravity(
+            robot.pin_model, self._data, q)
 
     def stale_output(self, now: float) -> ControlOutput:
         """The output when the latest joint state is older than the timeout, or there is none.

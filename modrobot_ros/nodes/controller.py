@@ -75,6 +75,17 @@ def _seconds(stamp) -> float:
     return stamp.sec + stamp.nanosec * 1e-9
 
 
+def _doubles(x: np.ndarray) -> array.array:
+    """A float64 array as the ``array.array('d')`` a message's float64[] field holds.
+
+    Copied as bytes: ``array.array('d', x)`` iterates over numpy scalars and
+    takes 5x longer (``bench/control_step.py``, "array into a message field").
+    """
+    out = array.array("d")
+    out.frombytes(np.asarray(x, dtype=np.float64).tobytes())
+    return out
+
+
 class ControllerNode(Node):
     """ROS adapter: joint states, model, bus status and goals → ControllerCore → efforts.
 
@@ -128,11 +139,6 @@ class ControllerNode(Node):
         self._timeout_s = self.config.state_timeout_ms * 1e-3
         self._joint_state: JointState | None = None
         self._received: float | None = None
-        # The joint state last converted to arrays (converted once per message).
-        self._converted: JointState | None = None
-        self._names: list[str] = []
-        self._q = self._dq = np.zeros(0)
-        self._stamp_s = 0.0
         self._last_log: dict[tuple[int, Reason], float] = {}
         self._last_key: tuple[int, Reason] | None = None
         # Reused messages.
@@ -232,19 +238,21 @@ class ControllerNode(Node):
         if self.core.is_stale(now, self._received):
             out = self.core.stale_output(now)
         else:
-            if msg is not self._converted:
-                self._converted = msg
-                self._names = list(msg.name)
-                self._q = np.asarray(msg.position, dtype=np.float64)
-                self._dq = np.asarray(msg.velocity, dtype=np.float64)
-                self._stamp_s = _seconds(msg.header.stamp)
-            out = self.core.update(self._received, self._stamp_s, self._names, self._q,
-                                   self._dq)
+            out = self._update(msg)
         if out.effort.size:
-            self._command.data = array.array("d", out.effort)
+            self._command.data = _doubles(out.effort)
             self._command_pub.publish(self._command)
         self._publish_state(out, msg)
         self._log_transition(out, now)
+
+    def _update(self, msg: JointState) -> ControlOutput:
+        """The control step of one joint state: its fields straight into the core.
+
+        The core reads the message's ``array.array`` fields as arrays itself
+        (``bench/control_step.py`` times this method as the "step").
+        """
+        return self.core.update(self._received, _seconds(msg.header.stamp), msg.name,
+                                msg.position, msg.velocity)
 
     def _publish_state(self, out: ControlOutput, joint_state: JointState | None) -> None:
         s = self._state
@@ -253,13 +261,13 @@ class ControllerNode(Node):
         s.state = int(out.state)
         s.configuration_id = self.core.configuration_id
         s.reference_time = float(out.reference_time)
-        s.q_ref = array.array("d", out.q_ref)
-        s.dq_ref = array.array("d", out.dq_ref)
-        s.q = array.array("d", out.q)
-        s.dq = array.array("d", out.dq)
-        s.error = array.array("d", out.error)
+        s.q_ref = _doubles(out.q_ref)
+        s.dq_ref = _doubles(out.dq_ref)
+        s.q = _doubles(out.q)
+        s.dq = _doubles(out.dq)
+        s.error = _doubles(out.error)
         s.error_norm = out.error_norm
-        s.effort = array.array("d", out.effort)
+        s.effort = _doubles(out.effort)
         s.message = out.message
         self._state_pub.publish(s)
 
