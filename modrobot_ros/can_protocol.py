@@ -30,10 +30,11 @@ its last four bytes.
 
 from __future__ import annotations
 
+import itertools
 import math
 import struct
 from dataclasses import dataclass
-from typing import Iterable, Sequence
+from typing import Callable, Iterable, Sequence
 
 # --- identifiers (§2) ----------------------------------------------------------
 # 11-bit identifiers; on CAN the lower identifier wins arbitration, so the
@@ -77,6 +78,8 @@ SEGMENTS_PER_SLOT = 64
 SEGMENT_SIZE = 8
 #: Segments one BLOB_REQ can ask for (24-bit mask).
 REQUEST_MASK_BITS = 24
+#: Distinct copies of one segment a controller keeps during a transfer.
+MAX_COPIES = 4
 
 #: Version of this protocol, sent in every heartbeat.
 PROTOCOL_VERSION = 1
@@ -479,9 +482,17 @@ class Reassembly:
     """Collects the segments of one blob transfer.
 
     Segments may arrive more than once (retransmissions) and with gaps (lost
-    frames); a later copy of a segment replaces the earlier one. CAN delivers
-    the frames of one transmitter in order, so once the last segment asked for
-    has arrived, every segment still missing is lost and can be asked for at once.
+    frames). CAN delivers the frames of one transmitter in order, so once the
+    last segment asked for has arrived, every segment still missing is lost
+    and can be asked for at once.
+
+    Every distinct copy of a segment is kept with the number of times it
+    arrived (up to :data:`MAX_COPIES` copies). When the reassembled blob fails
+    its transfer check, :meth:`find` tries combinations of the copies, most
+    often received first; a segment that arrived twice with the same contents
+    is *confirmed*, so after a failed check only the :meth:`unconfirmed` ones
+    need to be fetched again, and the damaged one then shows up as two
+    different copies.
 
     :param length: the blob length announced in INFO, bytes.
     """
@@ -489,50 +500,73 @@ class Reassembly:
     def __init__(self, length: int) -> None:
         self.length = length
         self.count = segment_count(length)
-        self._parts: list[bytes | None] = [None] * self.count
-        self.received = 0
+        # Per segment: copy -> times received, in order of first arrival.
+        self._copies: list[dict[bytes, int]] = [{} for _ in range(self.count)]
 
     def add(self, seq: int, data: bytes | bytearray) -> bool:
         """Store segment ``seq``; False (and nothing stored) if its number or length is wrong."""
         if not 0 <= seq < self.count or len(data) != segment_length(self.length, seq):
             return False
-        self._parts[seq] = bytes(data)
-        self.received += 1
+        copies, data = self._copies[seq], bytes(data)
+        copies[data] = copies.pop(data, 0) + 1  # re-insert: the newest copy last
+        while len(copies) > MAX_COPIES:
+            del copies[next(iter(copies))]
         return True
 
     def missing(self) -> list[int]:
         """Segment numbers not received yet, ascending."""
-        return [i for i, p in enumerate(self._parts) if p is None]
+        return [i for i, c in enumerate(self._copies) if not c]
+
+    def unconfirmed(self) -> list[int]:
+        """Segment numbers without a copy received at least twice, ascending."""
+        return [i for i, c in enumerate(self._copies) if not c or max(c.values()) < 2]
 
     @property
     def complete(self) -> bool:
-        return all(p is not None for p in self._parts)
+        return all(self._copies)
 
     def has(self, seq: int) -> bool:
-        return 0 <= seq < self.count and self._parts[seq] is not None
+        return 0 <= seq < self.count and bool(self._copies[seq])
+
+    def _ranked(self, seq: int) -> list[bytes]:
+        """Copies of segment ``seq``, most often received first, then newest first."""
+        copies = list(self._copies[seq].items())
+        order = sorted(range(len(copies)), key=lambda k: (-copies[k][1], -k))
+        return [copies[k][0] for k in order]
 
     def blob(self) -> bytes:
-        """The reassembled blob.
+        """The blob from the best-ranked copy of every segment.
 
         :raises ValueError: if segments are missing.
         """
         missing = self.missing()
         if missing:
             raise ValueError(f"blob incomplete: segments {missing} of {self.count} missing")
-        return b"".join(p for p in self._parts if p is not None)
+        return b"".join(self._ranked(i)[0] for i in range(self.count))
+
+    def find(self, check: Callable[[bytes], bool], *, limit: int = 64) -> bytes | None:
+        """The first blob from the segments' copies that passes ``check``, or None.
+
+        Best-ranked copies first; at most ``limit`` combinations are tried
+        (a wrong one passes a 32-bit check with probability 2**-32).
+        """
+        if not self.complete:
+            return None
+        choices = [self._ranked(i) for i in range(self.count)]
+        for combo in itertools.islice(itertools.product(*choices), limit):
+            blob = b"".join(combo)
+            if check(blob):
+                return blob
+        return None
 
     def prefix(self) -> bytes:
         """The bytes received without a gap from the start (for naming a module early)."""
         out = bytearray()
-        for p in self._parts:
-            if p is None:
+        for i, c in enumerate(self._copies):
+            if not c:
                 break
-            out += p
+            out += self._ranked(i)[0]
         return bytes(out)
-
-    def clear(self) -> None:
-        """Forget every segment (after a failed transfer check)."""
-        self._parts = [None] * self.count
 
 
 # --- runtime frames (§6) ------------------------------------------------------------

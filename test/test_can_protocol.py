@@ -253,6 +253,27 @@ def test_reassembly_refuses_wrong_numbers_and_lengths() -> None:
         r.blob()
 
 
+def test_reassembly_finds_the_intact_copy_of_a_damaged_segment() -> None:
+    blob = codec.encode(load_assembly(PAPER).modules[1])
+    parts = cp.segments(blob)
+    r = cp.Reassembly(len(blob))
+    damaged = bytearray(parts[5])
+    damaged[3] ^= 0x40
+    for seq, part in enumerate(parts):
+        r.add(seq, bytes(damaged) if seq == 5 else part)
+    check = lambda b: cp.crc32c(b) == cp.crc32c(blob)  # noqa: E731
+    assert r.complete and r.find(check) is None
+    assert r.unconfirmed() == list(range(23))  # nothing received twice yet
+    for seq, part in enumerate(parts):  # the refetch: segment 5 arrives intact this time
+        r.add(seq, part)
+    assert r.unconfirmed() == [5]
+    assert r.find(check) == blob
+    # A copy received more often ranks first.
+    r.add(5, bytes(damaged))
+    r.add(5, bytes(damaged))
+    assert r.blob()[40:48] == bytes(damaged) and r.find(check) == blob
+
+
 @pytest.mark.parametrize("seed", range(10))
 def test_request_masks_ask_for_exactly_the_missing(seed: int) -> None:
     rng = np.random.default_rng(seed)
