@@ -1,0 +1,649 @@
+"""The module side of the modrobot CAN protocol ("firmware") on a python-can bus.
+
+Each :class:`ModuleFirmware` is the state machine of one module's
+microcontroller (``docs/can_protocol.md`` §3): it holds its blob and 64-bit
+uid, reads its enable-line input, drives its successor's enable line, takes a
+node id, sends its INFO, its blob segments and its heartbeat, and at runtime
+answers SYNC with joint feedback and accepts effort commands.
+
+:class:`SimulatedEnableLine` models the daisy-chained enable/select wire
+between two connectors, and :class:`CanModuleSet` runs the firmwares of a
+whole arm on one python-can bus (``interface``, ``channel``, ``bitrate``; the
+``virtual`` interface in tests, ``socketcan`` on ``can0`` for a hardware test
+rig). Given a :class:`~modrobot_ros.sim_bus.SimBus` it reads the SimBus's
+``modules`` list, so that ``unplug_tail``, ``plug``, ``corrupt`` and
+``repair`` of the topic simulation apply to the CAN modules as well: call
+:meth:`CanModuleSet.sync` after such a change, or let the set notice it within
+one poll period (:data:`POLL_S`).
+
+One thread per set receives every frame and hands it to the firmwares in chain
+order, so all modules see each frame before any sees the next, the way a
+frame reaches every node of a real bus at once, and the enable line settles
+between two frames (a real line settles in microseconds, a frame takes 50 to
+135 µs).
+
+Fault injection (:class:`FaultConfig`, seeded): frame loss and corrupted data
+bytes in both directions, a duplicate uid, a silent module, a module removed
+in the middle of its blob transfer and a broken enable line.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import random
+import threading
+import time
+from typing import Callable, Sequence
+
+import can
+import numpy as np
+
+from modrobot_ros import can_protocol as cp
+from modrobot_ros import codec
+from modrobot_ros.assembly import Assembly
+from modrobot_ros.errors import BusError
+from modrobot_ros.records import ModuleRecord
+from modrobot_ros.sim_bus import SimBus, VirtualModule
+
+LOG = logging.getLogger(__name__)
+
+#: Longest blocking read of the set's thread, s: bounds how late a stop or an
+#: unannounced change of the SimBus's modules is noticed.
+POLL_S = 0.02
+
+Frame = tuple[int, bytes]
+
+
+class SimulatedEnableLine:
+    """One enable wire, from the base connector or a module's output to the next module's input.
+
+    The base connector's line is always active: the first module is selected
+    whenever it has no node id. A broken line (a fault) is still plugged in, so
+    the upstream module's connector detect reports a successor, but the level
+    never reaches the downstream input.
+
+    :param base: this is the base connector's line.
+    :param broken: the wire is cut.
+    """
+
+    def __init__(self, *, base: bool = False, broken: bool = False) -> None:
+        self.base = base
+        self.broken = broken
+        self._driven = False
+        self.downstream: ModuleFirmware | None = None
+
+    @property
+    def driven(self) -> bool:
+        """What the upstream module drives (its enable output)."""
+        return self.base or self._driven
+
+    @property
+    def level(self) -> bool:
+        """What the downstream module's input reads."""
+        return self.base or (self._driven and not self.broken)
+
+    def drive(self, level: bool) -> None:
+        """Set the upstream output; the downstream module sees an edge if its input changes."""
+        if self.base:
+            return
+        before = self.level
+        self._driven = bool(level)
+        after = self.level
+        if after != before and self.downstream is not None:
+            self.downstream.on_enable_edge(after)
+
+
+class ModuleFirmware:
+    """The protocol state machine of one module.
+
+    Frames in and out are ``(can_id, data)`` pairs; :class:`CanModuleSet`
+    puts them on the bus. Not thread-safe by itself: the set calls it under
+    its lock.
+
+    :param module: the module (its record and stored blob; a SimBus module's
+        ``corrupt`` flag changes what it sends).
+    :param blob: a blob to send instead of the module's (fault injection).
+    :param silent: the module never transmits and never drives its output.
+    :param heartbeat_period: s between heartbeats once it holds a node id.
+    """
+
+    def __init__(self, module: VirtualModule, *, blob: bytes | None = None, silent: bool = False,
+                 heartbeat_period: float = 0.1) -> None:
+        self.module = module
+        self._blob_override = blob
+        self.silent = silent
+        self.heartbeat_period = heartbeat_period
+        self.enable_in = SimulatedEnableLine(base=True)
+        self.enable_out: SimulatedEnableLine | None = None
+        self.node: int | None = None
+        self.session: int | None = None
+        self.armed = True
+        self.heartbeat_counter = 0
+        self.next_heartbeat = float("inf")
+        # The runtime scale from the record as its blob stores it (float32), so
+        # that it equals the controller's, which decodes the blob.
+        self.scale = cp.RuntimeScale.from_record(codec.quantize(module.record))
+        self.joint_state = (0.0, 0.0, 0.0)
+        self.effort_command = 0.0
+        self.effort_time = -float("inf")
+        self.on_effort: Callable[[float], None] | None = None
+        self._fingerprints: dict[bytes, int] = {}
+
+    # --- identity --------------------------------------------------------------
+    @property
+    def blob(self) -> bytes:
+        """The blob as stored now."""
+        return self._blob_override if self._blob_override is not None else self.module.stored_blob
+
+    @property
+    def uid(self) -> int:
+        """The uid the module answers to (its blob's, also under a duplicate-uid fault)."""
+        if self._blob_override is not None:
+            return int.from_bytes(self._blob_override[6:14], "little")
+        return self.module.record.uid
+
+    @property
+    def fingerprint(self) -> int:
+        """CRC-32C of the stored blob (computed once per distinct blob)."""
+        blob = self.blob
+        if blob not in self._fingerprints:
+            if len(self._fingerprints) > 8:
+                self._fingerprints.clear()
+            self._fingerprints[blob] = cp.crc32c(blob)
+        return self._fingerprints[blob]
+
+    @property
+    def has_successor(self) -> bool:
+        """Connector detect: something is plugged into the output."""
+        return self.enable_out is not None
+
+    @property
+    def enable_out_level(self) -> bool:
+        return self.enable_out is not None and self.enable_out.driven
+
+    # --- enable line -------------------------------------------------------------
+    def on_enable_edge(self, level: bool) -> None:
+        """The input changed: a rising edge selects the module, a falling one deselects it."""
+        self.armed = level
+
+    def _drive_out(self, level: bool) -> None:
+        if self.enable_out is not None and not self.silent:
+            self.enable_out.drive(level)
+
+    def boot(self, now: float) -> list[Frame]:
+        """Power-up: no node id, no session; selected only by the base line or a later edge."""
+        self.node = None
+        self.session = None
+        self.armed = self.enable_in.base
+        self.next_heartbeat = float("inf")
+        self._drive_out(False)
+        return [] if self.silent else [(cp.ID_BOOT, b"")]
+
+    def _reset(self, session: int) -> None:
+        """RESET: forget the node id, lower the output; only the base line selects afresh."""
+        self.session = session
+        self.node = None
+        self.next_heartbeat = float("inf")
+        self._drive_out(False)
+        self.armed = self.enable_in.base
+
+    def _enter_session(self, session: int) -> None:
+        """A CTRL frame of another session: this module missed that session's RESET.
+
+        It drops its node id and output like a RESET, but keeps its selection:
+        an edge it saw since the predecessor reset belongs to the new session
+        (the set delivers each frame to the modules in chain order, so a stale
+        predecessor has lowered its output before this module reads the frame).
+        A module that just booted (no session) keeps its state: it has none.
+        """
+        if self.session is not None:
+            self.node = None
+            self.next_heartbeat = float("inf")
+            self._drive_out(False)
+        self.session = session
+
+    # --- frames --------------------------------------------------------------------
+    def info(self) -> cp.Info:
+        return cp.Info(has_successor=self.has_successor, enable_out=self.enable_out_level,
+                       session=self.session or 0, length=len(self.blob),
+                       fingerprint=self.fingerprint)
+
+    def _info_frame(self) -> Frame:
+        assert self.node is not None
+        return cp.encode_info(self.node, self.info())
+
+    def _segment_frames(self, seqs: Sequence[int] | None = None) -> list[Frame]:
+        assert self.node is not None
+        parts = cp.segments(self.blob)
+        wanted = range(len(parts)) if seqs is None else [s for s in seqs if s < len(parts)]
+        return [(cp.segment_id(self.node, s), parts[s]) for s in wanted]
+
+    def _take_node(self, node: int, now: float) -> list[Frame]:
+        self.node = node
+        if self.session is None:
+            self.session = 0
+        self.next_heartbeat = now + self.heartbeat_period
+        return [self._info_frame(), *self._segment_frames()]
+
+    def handle(self, can_id: int, data: bytes, now: float) -> list[Frame]:
+        """React to one enumeration frame; return the frames to send, in order."""
+        if can_id == cp.ID_CTRL:
+            ctrl = cp.decode_ctrl(data)
+            if ctrl is None:
+                return []  # corrupt or unknown: ignore, the controller retries
+            if ctrl.op == cp.OP_RESET:
+                self._reset(ctrl.session)
+                return []
+            if ctrl.session != self.session:
+                self._enter_session(ctrl.session)
+            if ctrl.op == cp.OP_ASSIGN:
+                if self.node == ctrl.node:
+                    return [self._info_frame()]  # ASSIGN is idempotent
+                if self.node is None and self.armed:
+                    return self._take_node(ctrl.node, now)
+                return []
+            if self.node != ctrl.node:
+                return []
+            if ctrl.op == cp.OP_ENABLE_NEXT:
+                self._drive_out(True)
+                return []
+            if ctrl.op == cp.OP_INFO_REQ:
+                return [self._info_frame()]
+            if ctrl.op == cp.OP_BLOB_REQ:
+                return self._segment_frames(cp.requested_segments(ctrl.first, ctrl.mask))
+            return []
+        assigned = cp.decode_assign_uid(can_id, data)
+        if assigned is not None:
+            node, uid = assigned
+            if uid != self.uid:
+                return []
+            if self.node == node:
+                return [self._info_frame()]
+            return self._take_node(node, now)
+        return []
+
+    def heartbeat(self, now: float) -> Frame | None:
+        """The heartbeat frame, if the module holds a node id; schedules the next one."""
+        if self.node is None or self.silent:
+            return None
+        self.next_heartbeat = now + self.heartbeat_period
+        self.heartbeat_counter = (self.heartbeat_counter + 1) & 0xFF
+        return cp.encode_heartbeat(self.node, cp.Heartbeat(
+            has_successor=self.has_successor, enable_out=self.enable_out_level,
+            session=self.session or 0, counter=self.heartbeat_counter,
+            fingerprint=self.fingerprint))
+
+    def feedback(self, position: float, velocity: float, effort: float) -> Frame | None:
+        """The FEEDBACK frame answering a SYNC, if the module holds a node id."""
+        if self.node is None or self.silent:
+            return None
+        return cp.encode_feedback(self.node, self.scale, position, velocity, effort)
+
+    def accept_effort(self, can_id: int, data: bytes, now: float) -> bool:
+        """Store this module's effort command from an EFFORT frame; True if it held one."""
+        if self.node is None:
+            return False
+        effort = cp.decode_effort(can_id, data, self.node, self.scale)
+        if effort is None:
+            return False
+        self.effort_command = effort
+        self.effort_time = now
+        if self.on_effort is not None:
+            self.on_effort(effort)
+        return True
+
+
+
+@dataclasses.dataclass(frozen=True)
+class FaultConfig:
+    """Faults a :class:`CanModuleSet` injects, reproducible from ``seed``.
+
+    Positions are chain positions (0 = on the base) at the time the module's
+    firmware is created (start-up, or a hot-plug that power-cycles it).
+
+    :ivar loss: probability that a frame is lost, per frame sent by a module
+        (lost for every receiver) and per frame received by each module.
+    :ivar corrupt: probability that a frame arrives with one data byte
+        corrupted (XOR with a random non-zero value), in the same places. A
+        single corrupted byte models an error the CAN CRC let through or a
+        faulty gateway; zero-length frames cannot be corrupted.
+    :ivar seed: seed of the fault generator.
+    :ivar duplicate_uid: ``(source, target)``: the module at ``target`` holds
+        a valid blob with the uid of the module at ``source``.
+    :ivar silent: positions of modules that never transmit nor drive their
+        enable output (dead firmware).
+    :ivar broken_enable: positions whose enable output never reaches the next
+        module (the connector detect still reports the successor).
+    :ivar remove_during_transfer: ``(position, segments)``: the module at
+        ``position`` (>= 1), and everything after it, is unplugged once it has
+        sent ``segments`` segments of its first blob transfer.
+    """
+
+    loss: float = 0.0
+    corrupt: float = 0.0
+    seed: int = 0
+    duplicate_uid: tuple[int, int] | None = None
+    silent: frozenset[int] = frozenset()
+    broken_enable: frozenset[int] = frozenset()
+    remove_during_transfer: tuple[int, int] | None = None
+
+    def __post_init__(self) -> None:
+        for name in ("loss", "corrupt"):
+            value = getattr(self, name)
+            if not 0.0 <= value < 1.0:
+                raise ValueError(f"fault {name} (={value}) must be a probability in [0, 1)")
+        object.__setattr__(self, "silent", frozenset(self.silent))
+        object.__setattr__(self, "broken_enable", frozenset(self.broken_enable))
+        if self.duplicate_uid is not None:
+            source, target = self.duplicate_uid
+            if source == target or min(source, target) < 0:
+                raise ValueError(f"duplicate_uid (={self.duplicate_uid}) must name two different "
+                                 f"positions >= 0")
+        if self.remove_during_transfer is not None:
+            position, count = self.remove_during_transfer
+            if position < 1 or count < 0:
+                raise ValueError(f"remove_during_transfer (={self.remove_during_transfer}) needs "
+                                 f"a position >= 1 (the base module cannot be unplugged) and a "
+                                 f"segment count >= 0")
+
+
+#: Joint state of every module, by position: ``(q, dq, tau)``.
+StateSource = Callable[[], tuple[Sequence[float], Sequence[float], Sequence[float]]]
+
+
+class CanModuleSet:
+    """The firmwares of an arm's modules on one python-can bus, run by one thread.
+
+    :param modules: a :class:`SimBus` (its modules list is followed, its arm
+        gives the joint feedback), an :class:`Assembly` or module records in
+        bus order.
+    :param interface: python-can interface (``virtual`` in tests, ``socketcan``).
+    :param channel: python-can channel; on ``virtual`` a name shared with the controller.
+    :param bitrate: bit/s (python-can passes it to the interface).
+    :param faults: faults to inject (none by default).
+    :param heartbeat_period: s between a module's heartbeats.
+    :param on_sync: called with the cycle counter on each SYNC, before the
+        feedback is sampled (a simulation steps its arm here).
+    :param state: joint state by position ``(q, dq, tau)`` for the feedback;
+        default: the SimBus's arm (measured q, dq and the applied effort), or
+        each firmware's ``joint_state``.
+    :param on_effort: called with ``(position, effort)`` for each effort
+        command a module receives.
+    :param can_kwargs: further keyword arguments of ``can.Bus``.
+    :param start: start the thread now (else call :meth:`start`).
+    :raises BusError: if the python-can bus cannot be opened.
+    """
+
+    def __init__(self, modules: SimBus | Assembly | Sequence[ModuleRecord], *,
+                 interface: str = "virtual", channel: str = "modrobot",
+                 bitrate: int = 1_000_000, faults: FaultConfig | None = None,
+                 heartbeat_period: float = 0.1, on_sync: Callable[[int], None] | None = None,
+                 state: StateSource | None = None,
+                 on_effort: Callable[[int, float], None] | None = None,
+                 can_kwargs: dict | None = None, start: bool = True) -> None:
+        if not heartbeat_period > 0:
+            raise ValueError(f"heartbeat_period (={heartbeat_period}) must be > 0 s")
+        self.faults = faults or FaultConfig()
+        self.heartbeat_period = heartbeat_period
+        self.on_sync = on_sync
+        self.on_effort = on_effort
+        self.sim: SimBus | None = modules if isinstance(modules, SimBus) else None
+        if self.sim is None:
+            records = modules.modules if isinstance(modules, Assembly) else tuple(modules)
+            self._own_modules = [VirtualModule(r, codec.encode(r)) for r in records]
+        if state is None and self.sim is not None:
+            sim = self.sim
+
+            def state() -> tuple[Sequence[float], Sequence[float], Sequence[float]]:
+                q, dq = sim.arm.measure()
+                return q, dq, sim.arm.tau_applied
+        self._state = state
+        self._rng = random.Random(self.faults.seed)
+        self._removal_done = False
+        self._lock = threading.RLock()
+        self._stop = threading.Event()
+        self._thread: threading.Thread | None = None
+        self.firmwares: list[ModuleFirmware] = []
+        self._base_line = SimulatedEnableLine(base=True)
+        self.error: BusError | None = None
+        #: Frames by fate: sent, lost_tx, corrupted_tx, lost_rx, corrupted_rx.
+        self.counters = dict.fromkeys(("sent", "lost_tx", "corrupted_tx", "lost_rx",
+                                       "corrupted_rx"), 0)
+        try:
+            self._bus = can.Bus(interface=interface, channel=channel, bitrate=bitrate,
+                                **(can_kwargs or {}))
+        except (can.CanError, OSError, ValueError) as err:
+            raise BusError(f"cannot open the CAN bus for the modules (interface {interface!r}, "
+                           f"channel {channel!r}): {err}") from err
+        self._closed = False
+        with self._lock:
+            self._sync_locked(time.monotonic())  # powers every module up: BOOT frames
+        if start:
+            self.start()
+
+    # --- modules and enable lines -----------------------------------------------------
+    def _source(self) -> list[VirtualModule]:
+        return list(self.sim.modules) if self.sim is not None else list(self._own_modules)
+
+    def _make_firmware(self, vm: VirtualModule, position: int,
+                       modules: list[VirtualModule]) -> ModuleFirmware:
+        blob = None
+        dup = self.faults.duplicate_uid
+        if dup is not None and dup[1] == position and dup[0] < len(modules):
+            record = dataclasses.replace(vm.record, uid=modules[dup[0]].record.uid)
+            blob = codec.encode(record)
+        return ModuleFirmware(vm, blob=blob, silent=position in self.faults.silent,
+                              heartbeat_period=self.heartbeat_period)
+
+    def _sync_locked(self, now: float) -> None:
+        modules = self._source()
+        old = self.firmwares
+        if len(old) == len(modules) and all(fw.module is vm for fw, vm in zip(old, modules)):
+            return
+        had_successor = {id(fw): fw.has_successor for fw in old}
+        new: list[ModuleFirmware] = []
+        booted: list[ModuleFirmware] = []
+        for i, vm in enumerate(modules):
+            # A module stays powered only while every connector up to it is unchanged:
+            # power runs along the chain, so a change upstream power-cycles it.
+            if len(new) == i and not booted and i < len(old) and old[i].module is vm:
+                new.append(old[i])
+            else:
+                fw = self._make_firmware(vm, i, modules)
+                new.append(fw)
+                booted.append(fw)
+        # Rewire: the base line into module 0, module i's output into module i + 1.
+        upstream = self._base_line
+        for i, fw in enumerate(new):
+            fw.enable_in = upstream
+            upstream.downstream = fw
+            if i + 1 < len(new):
+                if fw.enable_out is None:
+                    fw.enable_out = SimulatedEnableLine(broken=i in self.faults.broken_enable)
+                upstream = fw.enable_out
+            else:
+                fw.enable_out = None  # the output connector is empty now
+        self.firmwares = new
+        for fw in new:
+            if fw in booted:
+                # boot() reads the input: a level already present at power-up is no edge.
+                self._send(fw, fw.boot(now))
+            elif had_successor.get(id(fw)) != fw.has_successor:
+                # Connector detect changed: tell the controller at once.
+                hb = fw.heartbeat(now)
+                if hb is not None:
+                    self._send(fw, [hb])
+
+    def sync(self) -> None:
+        """Follow the SimBus's modules now (after unplug/plug): boot new or power-cycled
+        modules, and let a module whose output connector changed send a heartbeat at once."""
+        with self._lock:
+            self._sync_locked(time.monotonic())
+
+    def position_of(self, fw: ModuleFirmware) -> int:
+        return self.firmwares.index(fw)
+
+    # --- faults and transmission ---------------------------------------------------
+    def _corrupted(self, data: bytes) -> bytes:
+        bad = bytearray(data)
+        bad[self._rng.randrange(len(bad))] ^= self._rng.randrange(1, 256)
+        return bytes(bad)
+
+    def _send(self, fw: ModuleFirmware, frames: list[Frame]) -> None:
+        """Transmit ``fw``'s frames in order, with tx faults; stops if ``fw`` is unplugged."""
+        removal = self.faults.remove_during_transfer
+        segments_sent = 0
+        for can_id, data in frames:
+            if fw.silent or fw not in self.firmwares:
+                return
+            is_segment = cp.parse_segment_id(can_id) is not None
+            if is_segment and removal is not None and not self._removal_done \
+                    and self.position_of(fw) == removal[0] and segments_sent >= removal[1]:
+                self._remove_from(removal[0])
+                return
+            if self.faults.loss and self._rng.random() < self.faults.loss:
+                self.counters["lost_tx"] += 1
+            else:
+                if data and self.faults.corrupt and self._rng.random() < self.faults.corrupt:
+                    data = self._corrupted(data)
+                    self.counters["corrupted_tx"] += 1
+                self._transmit(can_id, data)
+            if is_segment:
+                segments_sent += 1
+
+    def _transmit(self, can_id: int, data: bytes) -> None:
+        try:
+            self._bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+        except can.CanError as err:
+            self.error = BusError(f"module bus send of frame {can_id:#05x} failed: {err}")
+            self.error.__cause__ = err
+            LOG.error("%s", self.error)
+            return
+        self.counters["sent"] += 1
+
+    def _remove_from(self, position: int) -> None:
+        """Unplug the module at ``position`` and everything after it (fault injection)."""
+        self._removal_done = True
+        if self.sim is not None:
+            while len(self.sim.modules) > position:
+                self.sim.unplug_tail()
+        else:
+            del self._own_modules[position:]
+        self._sync_locked(time.monotonic())
+
+    # --- the thread -----------------------------------------------------------------------
+    def start(self) -> None:
+        """Start receiving (idempotent)."""
+        if self._thread is None:
+            self._thread = threading.Thread(target=self._run, name="modrobot-can-modules",
+                                            daemon=True)
+            self._thread.start()
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            with self._lock:
+                due = min((fw.next_heartbeat for fw in self.firmwares), default=float("inf"))
+            timeout = max(0.0, min(POLL_S, due - time.monotonic()))
+            try:
+                msg = self._bus.recv(timeout)
+            except can.CanError as err:
+                if not self._stop.is_set():
+                    self.error = BusError(f"module bus receive failed: {err}")
+                    self.error.__cause__ = err
+                    LOG.error("%s", self.error)
+                return
+            now = time.monotonic()
+            with self._lock:
+                self._sync_locked(now)
+                if msg is not None and not (msg.is_error_frame or msg.is_remote_frame
+                                            or msg.is_extended_id):
+                    self._dispatch(msg.arbitration_id, bytes(msg.data), now)
+                for fw in list(self.firmwares):
+                    if fw.next_heartbeat <= now and fw in self.firmwares:
+                        hb = fw.heartbeat(now)
+                        if hb is not None:
+                            self._send(fw, [hb])
+
+    def _received_by(self, fw: ModuleFirmware, data: bytes) -> bytes | None:
+        """What ``fw`` receives of a frame: None if lost, else the (maybe corrupted) data."""
+        if self.faults.loss and self._rng.random() < self.faults.loss:
+            self.counters["lost_rx"] += 1
+            return None
+        if data and self.faults.corrupt and self._rng.random() < self.faults.corrupt:
+            self.counters["corrupted_rx"] += 1
+            return self._corrupted(data)
+        return data
+
+    def _dispatch(self, can_id: int, data: bytes, now: float) -> None:
+        if can_id == cp.ID_SYNC:
+            self._on_sync(data, now)
+            return
+        is_effort = cp.ID_EFFORT_BASE <= can_id < cp.ID_EFFORT_BASE + 32
+        for fw in list(self.firmwares):
+            if fw.silent or fw not in self.firmwares:
+                continue
+            got = self._received_by(fw, data)
+            if got is None:
+                continue
+            if is_effort:
+                if fw.accept_effort(can_id, got, now) and self.on_effort is not None:
+                    self.on_effort(self.position_of(fw), fw.effort_command)
+            else:
+                self._send(fw, fw.handle(can_id, got, now))
+
+    def _on_sync(self, data: bytes, now: float) -> None:
+        cycle = data[0] if data else 0
+        if self.on_sync is not None:
+            self.on_sync(cycle)
+        if self._state is not None:
+            q, dq, tau = self._state()
+        else:
+            q, dq, tau = zip(*(fw.joint_state for fw in self.firmwares)) if self.firmwares \
+                else ((), (), ())
+        for i, fw in enumerate(list(self.firmwares)):
+            if fw.silent or i >= len(q):
+                continue
+            if self._received_by(fw, data) is None:
+                continue
+            frame = fw.feedback(float(q[i]), float(dq[i]), float(tau[i]))
+            if frame is not None:
+                self._send(fw, [frame])
+
+    # --- runtime access --------------------------------------------------------------------
+    def efforts(self, *, timeout: float | None = None) -> np.ndarray:
+        """The last effort command of each module, by position; 0 where none arrived
+        within ``timeout`` s (None: keep the last one forever)."""
+        now = time.monotonic()
+        with self._lock:
+            return np.array([fw.effort_command if timeout is None or now - fw.effort_time <= timeout
+                             else 0.0 for fw in self.firmwares])
+
+    def node_ids(self) -> list[int | None]:
+        """Each module's node id by position (None while it has none)."""
+        with self._lock:
+            return [fw.node for fw in self.firmwares]
+
+    # --- lifetime ---------------------------------------------------------------------------
+    def shutdown(self) -> None:
+        """Stop the thread and close the bus; harmless to call more than once."""
+        if self._closed:
+            return
+        self._closed = True
+        self._stop.set()
+        if self._thread is not None and self._thread is not threading.current_thread():
+            self._thread.join()
+        self._bus.shutdown()
+
+    stop = shutdown
+
+    def __enter__(self) -> "CanModuleSet":
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        self.shutdown()
+
+    def __del__(self) -> None:
+        if not getattr(self, "_closed", True):
+            LOG.warning("CanModuleSet was not shut down properly; call shutdown()")
+            self.shutdown()
