@@ -15,6 +15,7 @@ CONSOLE_SCRIPTS = [
     'modrobot_discovery = modrobot_ros.nodes.discovery:main',
     'modrobot_model = modrobot_ros.nodes.model:main',
     'modrobot_controller = modrobot_ros.nodes.controller:main',
+    'modrobot_can_scan = modrobot_ros.cli.can_scan:main',
 ]
 
 

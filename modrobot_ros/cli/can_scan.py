@@ -1,0 +1,128 @@
+"""``modrobot_can_scan``: enumerate the modules on a CAN bus and print the chain as JSON.
+
+Usage::
+
+    modrobot_can_scan --interface socketcan --channel can0 [--bitrate 1000000]
+    modrobot_can_scan --sim ASSEMBLY.yaml [--loss P] [--corrupt P] [--seed N]
+                      [--silent POS] [--broken-enable POS]
+    ... [--declared UID,UID,...] [--retries N] [--timeout S]
+
+With ``--sim`` the modules of the assembly file run as simulated firmware
+(:class:`~modrobot_ros.can_firmware.CanModuleSet`) on a python-can ``virtual``
+bus in this process, with the faults asked for. ``--declared`` addresses the
+modules by uid in that order (the fallback without an enable line).
+
+Prints one JSON object with, in this order: ``uids`` (hex, base first),
+``type_names``, ``configuration_id`` (as the topic backend computes it),
+``frames`` (enumeration frames the controller sent or received) and
+``elapsed_s`` (wall time of the enumeration). Exit status 0 on success; 1 with
+a message naming the module and the reason when the enumeration fails; 2 for
+bad arguments or an assembly file that cannot be loaded.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import uuid
+from typing import Sequence
+
+from modrobot_ros.errors import ModRobotError
+
+PROG = "modrobot_can_scan"
+
+
+def _uid_list(text: str) -> list[int]:
+    try:
+        return [int(item.strip(), 0) for item in text.split(",") if item.strip()]
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"--declared needs comma-separated integer uids "
+                                         f"(0x... or decimal): {err}") from err
+
+
+def _probability(text: str) -> float:
+    value = float(text)
+    if not 0.0 <= value < 1.0:
+        raise argparse.ArgumentTypeError(f"{text} is not a probability in [0, 1)")
+    return value
+
+
+def _positions(text: str) -> frozenset[int]:
+    return frozenset(int(item) for item in text.split(",") if item.strip())
+
+
+def build_parser() -> argparse.ArgumentParser:
+    parser = argparse.ArgumentParser(
+        prog=PROG, description="Enumerate the modules on a CAN bus and print the chain as JSON.")
+    parser.add_argument("--interface", default="socketcan",
+                        help="python-can interface (default socketcan)")
+    parser.add_argument("--channel", default="can0", help="python-can channel (default can0)")
+    parser.add_argument("--bitrate", type=int, default=1_000_000, help="bit/s (default 1000000)")
+    parser.add_argument("--declared", type=_uid_list, default=None,
+                        help="uids base first: address the modules by uid in this order")
+    parser.add_argument("--retries", type=int, default=8, help="further attempts per step")
+    parser.add_argument("--timeout", type=float, default=0.02,
+                        help="first response and segment timeout, s (grows 1.5x per retry)")
+    sim = parser.add_argument_group("simulation (--sim)")
+    sim.add_argument("--sim", metavar="ASSEMBLY", default=None,
+                     help="simulate this assembly file's modules on a virtual bus")
+    sim.add_argument("--loss", type=_probability, default=0.0, help="frame-loss probability")
+    sim.add_argument("--corrupt", type=_probability, default=0.0,
+                     help="probability of a frame with one corrupted byte")
+    sim.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
+    sim.add_argument("--silent", type=_positions, default=frozenset(),
+                     help="comma-separated positions of modules that never answer")
+    sim.add_argument("--broken-enable", type=_positions, default=frozenset(),
+                     help="comma-separated positions whose enable output is broken")
+    return parser
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    # Imported here so that --help works without python-can.
+    from modrobot_ros.bus.can_bus import enumerate_chain
+
+    modules = None
+    interface, channel = args.interface, args.channel
+    try:
+        if args.sim is not None:
+            from modrobot_ros.can_firmware import CanModuleSet, FaultConfig
+            from modrobot_ros.library import load_assembly
+
+            try:
+                assembly = load_assembly(args.sim)
+            except ModRobotError as err:
+                print(f"{PROG}: {err}", file=sys.stderr)
+                return 2
+            interface = "virtual"
+            channel = f"{PROG}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            modules = CanModuleSet(assembly, interface=interface, channel=channel,
+                                   bitrate=args.bitrate, faults=FaultConfig(
+                                       loss=args.loss, corrupt=args.corrupt, seed=args.seed,
+                                       silent=args.silent, broken_enable=args.broken_enable))
+        result = enumerate_chain(interface=interface, channel=channel, bitrate=args.bitrate,
+                                 declared_order=args.declared, response_timeout=args.timeout,
+                                 segment_timeout=args.timeout, retries=args.retries)
+    except ModRobotError as err:
+        print(f"{PROG}: {err}", file=sys.stderr)
+        return 1
+    finally:
+        if modules is not None:
+            modules.shutdown()
+    report = {
+        "uids": [f"{m.record.uid:#018x}" for m in result.chain.modules],
+        "type_names": [m.record.type_name for m in result.chain.modules],
+        "configuration_id": result.chain.configuration_id,
+        "frames": result.stats.frames,
+        "elapsed_s": result.elapsed_s,
+    }
+    json.dump(report, sys.stdout)
+    sys.stdout.write("\n")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
