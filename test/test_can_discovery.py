@@ -1,0 +1,583 @@
+"""Discovery over CAN on real python-can ``virtual`` buses (no mocks).
+
+The reference is the topic path: :class:`ChainAssembler` fed with
+``SimBus.announcements()``, which is what the ``topics`` backend delivers. A
+CAN enumeration must give exactly that chain (same blobs, same order, same
+configuration id), or fail with an error naming the module; never a wrong or
+partial chain. Waits are on conditions with timeouts, never sleeps.
+"""
+
+from __future__ import annotations
+
+import json
+import re
+import shutil
+import subprocess
+import threading
+import time
+import uuid
+from typing import Callable, Iterator
+
+import can
+import pytest
+
+from modrobot_ros import codec
+from modrobot_ros.bus import open_bus
+from modrobot_ros.bus.can_bus import CanBus, enumerate_chain
+from modrobot_ros.can_firmware import (CanModuleSet, FaultConfig, ModuleFirmware,
+                                       SimulatedEnableLine)
+from modrobot_ros import can_protocol as cp
+from modrobot_ros.discovery import BusState, Chain, ChainAssembler, Evaluation
+from modrobot_ros.errors import AssemblyError, BlobError, BusError, BusTimeout, ModRobotError
+from modrobot_ros.library import load_assembly
+from modrobot_ros.sim_bus import SimBus, VirtualModule
+
+PAPER = "config/assemblies/paper_babac.yaml"
+ASSEMBLY = load_assembly(PAPER)
+UIDS = [m.uid for m in ASSEMBLY.modules]
+
+
+def topic_chain(sim: SimBus) -> Chain:
+    """The chain the topic backend gives for ``sim``: the reference."""
+    assembler = ChainAssembler(source="topics")
+    for ann in sim.announcements():
+        assembler.add(ann, 0.0)
+    result = assembler.evaluate(0.0)
+    assert result.state is BusState.COMPLETE, result.message
+    return result.chain
+
+
+REFERENCE = topic_chain(SimBus(ASSEMBLY))
+
+
+def assert_same_chain(chain: Chain, reference: Chain) -> None:
+    assert [m.blob for m in chain.modules] == [m.blob for m in reference.modules]
+    assert [m.record.uid for m in chain.modules] == [m.record.uid for m in reference.modules]
+    assert [m.position for m in chain.modules] == [m.position for m in reference.modules]
+    assert chain.configuration_id == reference.configuration_id
+
+
+def names_a_module(message: str) -> bool:
+    """An error message that says where: a position (and usually a uid)."""
+    return re.search(r"positions? \d+", message) is not None
+
+
+@pytest.fixture
+def channel(request: pytest.FixtureRequest) -> Iterator[str]:
+    """A virtual CAN channel of this test's own; fails the test if a bus or thread is left."""
+    name = f"test-can-{uuid.uuid4().hex}"
+    yield name
+    # python-can's virtual interface forgets a channel when its last bus shuts down.
+    assert name not in can.interfaces.virtual.channels, "a CAN bus was left open"
+    left = [t.name for t in threading.enumerate() if t.name.startswith("modrobot-can")]
+    assert not left, f"threads left running: {left}"
+
+
+def drive(bus: CanBus, assembler: ChainAssembler, until: Callable[[Evaluation], bool], *,
+          timeout: float = 10.0, watch: Callable[[Evaluation], None] | None = None
+          ) -> Evaluation:
+    """Feed the bus's announcements to ``assembler`` until ``until(evaluation)``."""
+    deadline = time.monotonic() + timeout
+    while True:
+        ann = bus.recv(0.02)
+        now = time.monotonic()
+        while ann is not None:
+            assembler.add(ann, now)
+            ann = bus.recv(0.0)
+        result = assembler.evaluate(now)
+        if watch is not None:
+            watch(result)
+        if until(result):
+            return result
+        assert now < deadline, f"timed out; last verdict: {result.state.name}: {result.message}"
+
+
+def complete_with(n: int) -> Callable[[Evaluation], bool]:
+    return lambda r: r.state is BusState.COMPLETE and len(r.chain.modules) == n
+
+
+# --- the enable line and one module's firmware (no bus) -----------------------------------------
+
+def module(i: int = 0) -> VirtualModule:
+    return VirtualModule(ASSEMBLY.modules[i], codec.encode(ASSEMBLY.modules[i]))
+
+
+def frames_named(frames) -> list[int]:
+    return [can_id for can_id, _ in frames]
+
+
+def test_enable_line_edges_base_and_break() -> None:
+    base = SimulatedEnableLine(base=True)
+    base.drive(False)
+    assert base.level  # the base connector's line is always active
+    line = SimulatedEnableLine()
+    fw = ModuleFirmware(module(1))
+    line.downstream = fw
+    fw.armed = False
+    line.drive(True)
+    assert line.level and fw.armed  # rising edge selects
+    line.drive(False)
+    assert not fw.armed
+    broken = SimulatedEnableLine(broken=True)
+    broken.downstream = fw
+    broken.drive(True)
+    assert broken.driven and not broken.level and not fw.armed
+
+
+def test_firmware_takes_a_node_once_and_answers_assign_idempotently() -> None:
+    fw = ModuleFirmware(module(0))  # on the base line: selected at boot
+    assert frames_named(fw.boot(0.0)) == [cp.ID_BOOT]
+    _, assign = cp.encode_node_command(cp.OP_ASSIGN, 1, 4)
+    out = fw.handle(cp.ID_CTRL, assign, 0.0)
+    # INFO, then the 23 segments of its blob in slot 1 % 4
+    assert frames_named(out) == [0x581] + [cp.segment_id(1, q) for q in range(23)]
+    assert b"".join(d for _, d in out[1:]) == codec.encode(ASSEMBLY.modules[0])
+    assert frames_named(fw.handle(cp.ID_CTRL, assign, 0.0)) == [0x581]  # INFO only
+    _, other = cp.encode_node_command(cp.OP_ASSIGN, 2, 4)
+    assert fw.handle(cp.ID_CTRL, other, 0.0) == []  # holds node 1 already
+    node, info = cp.decode_info(*out[0])
+    assert (node, info.session, info.length) == (1, 4, 178)
+    assert info.fingerprint == cp.crc32c(codec.encode(ASSEMBLY.modules[0]))
+
+
+def test_firmware_needs_an_edge_after_power_up_and_reset() -> None:
+    upstream = SimulatedEnableLine()
+    upstream.drive(True)  # a level present before power-up
+    fw = ModuleFirmware(module(1))
+    fw.enable_in = upstream
+    upstream.downstream = fw
+    fw.boot(0.0)
+    _, assign = cp.encode_node_command(cp.OP_ASSIGN, 2, 1)
+    assert fw.handle(cp.ID_CTRL, assign, 0.0) == []  # no edge since power-up: not selected
+    upstream.drive(False)
+    upstream.drive(True)
+    assert frames_named(fw.handle(cp.ID_CTRL, assign, 0.0))[0] == 0x582
+    fw.handle(cp.ID_CTRL, cp.encode_reset(2)[1], 0.0)
+    assert fw.node is None and not fw.armed  # RESET forgets node and selection
+
+
+def test_firmware_that_missed_the_reset_drops_its_node_on_the_new_session() -> None:
+    fw = ModuleFirmware(module(0))
+    fw.enable_out = SimulatedEnableLine()
+    fw.boot(0.0)
+    fw.handle(cp.ID_CTRL, cp.encode_node_command(cp.OP_ASSIGN, 1, 3)[1], 0.0)
+    fw.handle(cp.ID_CTRL, cp.encode_node_command(cp.OP_ENABLE_NEXT, 1, 3)[1], 0.0)
+    assert fw.node == 1 and fw.enable_out.driven
+    # The RESET of session 4 is lost; the next CTRL frame of session 4 arrives.
+    fw.handle(cp.ID_CTRL, cp.encode_node_command(cp.OP_INFO_REQ, 1, 4)[1], 0.0)
+    assert fw.node is None and not fw.enable_out.driven and fw.session == 4
+
+
+# --- the paper's arm: same chain as the topic backend -------------------------------------------
+
+def test_babac_over_can_gives_the_topic_chain(channel: str) -> None:
+    sim = SimBus.from_file(PAPER)
+    with CanModuleSet(sim, channel=channel):
+        result = enumerate_chain(interface="virtual", channel=channel)
+    assert_same_chain(result.chain, topic_chain(sim))
+    assert [m.record.type_name for m in result.chain.modules] == list("babac")
+    assert result.chain.source == "can"
+    # Loss-free: 26 frames per module (docs/can_protocol.md §3.3).
+    assert result.stats.frames == 26 * 5 and result.stats.retries == 0
+
+
+def test_canbus_announces_the_topic_chain_then_repeats_without_transfer(channel: str) -> None:
+    with CanModuleSet(ASSEMBLY, channel=channel), \
+            open_bus("can", interface="virtual", channel=channel) as bus:
+        assert isinstance(bus, CanBus)
+        bus.request_scan()
+        assembler = ChainAssembler(source="can")
+        result = drive(bus, assembler, complete_with(5))
+        assert_same_chain(result.chain, REFERENCE)
+        sent = bus.stats.frames_sent
+        heard: dict[int, int] = {}
+        deadline = time.monotonic() + 5.0
+        while min(heard.get(u, 0) for u in UIDS) < 3:  # three heartbeats from each module
+            ann = bus.recv(0.1)
+            if ann is not None:
+                heard[ann.uid] = heard.get(ann.uid, 0) + 1
+                assert ann.blob == REFERENCE.modules[ann.position].blob
+            assert time.monotonic() < deadline, heard
+        assert bus.stats.frames_sent == sent  # heartbeats re-announce, no transfer
+
+
+# --- 10 % frame loss and 1 % corrupted frames ----------------------------------------------------
+
+@pytest.mark.parametrize("seed", range(100))
+def test_lossy_enumeration_is_correct_or_names_the_module(channel: str, seed: int) -> None:
+    faults = FaultConfig(loss=0.10, corrupt=0.01, seed=seed)
+    with CanModuleSet(ASSEMBLY, channel=channel, faults=faults) as modules:
+        try:
+            result = enumerate_chain(interface="virtual", channel=channel)
+        except ModRobotError as err:
+            assert names_a_module(str(err)), str(err)
+            return
+        finally:
+            assert modules.counters["lost_tx"] + modules.counters["lost_rx"] > 0
+    assert_same_chain(result.chain, REFERENCE)
+
+
+@pytest.mark.parametrize("seed", range(5))
+def test_lossy_canbus_never_completes_with_a_wrong_chain(channel: str, seed: int) -> None:
+    faults = FaultConfig(loss=0.10, corrupt=0.01, seed=seed)
+    wrong: list[str] = []
+
+    def watch(r: Evaluation) -> None:
+        if r.state is BusState.COMPLETE and r.chain.configuration_id != REFERENCE.configuration_id:
+            wrong.append(r.message)
+
+    with CanModuleSet(ASSEMBLY, channel=channel, faults=faults), \
+            CanBus(interface="virtual", channel=channel) as bus:
+        bus.request_scan()
+        drive(bus, ChainAssembler(source="can"), complete_with(5), watch=watch)
+    assert not wrong
+
+
+# --- the other faults -------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("source, target", [(0, 2), (1, 4), (3, 0)])
+def test_duplicate_uid_is_named(channel: str, source: int, target: int) -> None:
+    with CanModuleSet(ASSEMBLY, channel=channel,
+                      faults=FaultConfig(duplicate_uid=(source, target))):
+        with pytest.raises(AssemblyError) as info:
+            enumerate_chain(interface="virtual", channel=channel)
+    low, high = sorted((source, target))
+    assert f"positions {low} and {high}" in str(info.value)
+    assert f"{UIDS[source]:#018x}" in str(info.value)
+
+
+@pytest.mark.parametrize("position", [0, 2, 4])
+def test_silent_module_is_named(channel: str, position: int) -> None:
+    with CanModuleSet(ASSEMBLY, channel=channel, faults=FaultConfig(silent={position})):
+        with pytest.raises(BusTimeout) as info:
+            enumerate_chain(interface="virtual", channel=channel, retries=3)
+    message = str(info.value)
+    assert f"position {position} (node {position + 1}): no module answered" in message
+    if position > 0:  # the predecessor that reports a successor is named by uid
+        assert f"{UIDS[position - 1]:#018x} at position {position - 1}" in message
+
+
+@pytest.mark.parametrize("position", [0, 1, 3])
+def test_broken_enable_line_is_named(channel: str, position: int) -> None:
+    with CanModuleSet(ASSEMBLY, channel=channel, faults=FaultConfig(broken_enable={position})):
+        with pytest.raises(BusTimeout) as info:
+            enumerate_chain(interface="virtual", channel=channel, retries=3)
+    message = str(info.value)
+    assert f"position {position + 1}" in message and "enable line" in message
+    assert f"{UIDS[position]:#018x} at position {position}" in message
+
+
+@pytest.mark.parametrize("position, after", [(1, 0), (3, 10), (4, 22)])
+def test_module_removed_mid_transfer_gives_the_remaining_chain(channel: str, position: int,
+                                                               after: int) -> None:
+    sim = SimBus.from_file(PAPER)
+    with CanModuleSet(sim, channel=channel,
+                      faults=FaultConfig(remove_during_transfer=(position, after))):
+        result = enumerate_chain(interface="virtual", channel=channel)
+    assert len(sim.modules) == position  # the fault did unplug it
+    assert_same_chain(result.chain, topic_chain(sim))
+
+
+@pytest.mark.parametrize("position", [0, 2])
+def test_stored_corrupt_blob_is_named(channel: str, position: int) -> None:
+    sim = SimBus.from_file(PAPER)
+    sim.corrupt(position)
+    with CanModuleSet(sim, channel=channel):
+        with pytest.raises(BlobError) as info:
+            enumerate_chain(interface="virtual", channel=channel)
+    assert f"module at position {position}" in str(info.value)
+    assert "CRC mismatch" in str(info.value)
+
+
+FAULTS = {
+    "duplicate": FaultConfig(duplicate_uid=(1, 3)),
+    "silent": FaultConfig(silent={3}),
+    "broken_enable": FaultConfig(broken_enable={2}),
+    "removal": FaultConfig(remove_during_transfer=(2, 5)),
+}
+
+
+@pytest.mark.parametrize("seed", range(3))
+@pytest.mark.parametrize("fault", sorted(FAULTS))
+def test_faults_under_loss_end_correct_or_named(channel: str, fault: str, seed: int) -> None:
+    faults = FaultConfig(**{**FAULTS[fault].__dict__, "loss": 0.1, "corrupt": 0.01,
+                            "seed": seed})
+    sim = SimBus.from_file(PAPER)
+    with CanModuleSet(sim, channel=channel, faults=faults):
+        try:
+            result = enumerate_chain(interface="virtual", channel=channel, retries=6)
+        except ModRobotError as err:
+            assert names_a_module(str(err)), str(err)
+            return
+    # Only the removal leaves a correct chain to find: the modules still plugged in.
+    assert fault == "removal", f"{fault}: a chain was returned: {result.chain}"
+    assert_same_chain(result.chain, topic_chain(sim))
+
+
+# --- hot-plug ------------------------------------------------------------------------------------
+
+@pytest.mark.parametrize("seed", [None, 0, 1])
+def test_hot_plug_removal_insertion_and_blob_change(channel: str, seed: int | None) -> None:
+    faults = FaultConfig() if seed is None else FaultConfig(loss=0.05, corrupt=0.01, seed=seed)
+    sim = SimBus.from_file(PAPER)
+    with CanModuleSet(sim, channel=channel, faults=faults) as modules, \
+            CanBus(interface="virtual", channel=channel) as bus:
+        assembler = ChainAssembler(source="can", heartbeat_timeout=1.0, settle_time=1.0)
+        bus.request_scan()
+        assert_same_chain(drive(bus, assembler, complete_with(5)).chain, topic_chain(sim))
+
+        sim.unplug_tail()  # removal: the new tail's heartbeat says its output is empty
+        modules.sync()
+        generation = bus.generation
+        assert_same_chain(drive(bus, assembler, complete_with(4)).chain, topic_chain(sim))
+        if seed is None:
+            assert bus.generation == generation  # no re-enumeration needed
+
+        sim.plug("c")  # insertion after the tail: BOOT and the tail's heartbeat
+        modules.sync()
+        assert_same_chain(drive(bus, assembler, complete_with(5)).chain, topic_chain(sim))
+
+        sim.plug("b", 1)  # insertion in the middle power-cycles the modules after it
+        modules.sync()
+        assert_same_chain(drive(bus, assembler, complete_with(6)).chain, topic_chain(sim))
+        assert [m.record.type_name for m in topic_chain(sim).modules] == list("bbabac")
+
+        sim.corrupt(2)  # a changed fingerprint: the blob is fetched again, and refused
+        bad = drive(bus, assembler, lambda r: r.state is BusState.FAULT)
+        assert f"module {sim.modules[2].record.uid_hex} at position 2: bad blob" in bad.message
+        sim.repair(2)
+        assert_same_chain(drive(bus, assembler, complete_with(6)).chain, topic_chain(sim))
+
+
+def test_silent_module_at_runtime_is_noticed(channel: str) -> None:
+    sim = SimBus.from_file(PAPER)
+    with CanModuleSet(sim, channel=channel) as modules, \
+            CanBus(interface="virtual", channel=channel, retries=2) as bus:
+        assembler = ChainAssembler(source="can", heartbeat_timeout=0.5, settle_time=0.5)
+        bus.request_scan()
+        drive(bus, assembler, complete_with(5))
+        modules.firmwares[3].silent = True  # the firmware of position 3 dies
+        result = drive(bus, assembler, lambda r: r.state is BusState.FAULT)
+        assert "position 2" in result.message  # module 2 reports a successor nobody answers for
+        assert "position 3" in bus.last_error
+
+
+# --- the declared-order fallback -------------------------------------------------------------------
+
+def test_declared_order_is_confirmed(channel: str) -> None:
+    # Without a working enable line (every line broken) only the fallback works.
+    with CanModuleSet(ASSEMBLY, channel=channel,
+                      faults=FaultConfig(broken_enable={0, 1, 2, 3})):
+        result = enumerate_chain(interface="virtual", channel=channel, declared_order=UIDS)
+    assert_same_chain(result.chain, REFERENCE)
+
+
+def test_declared_order_over_canbus(channel: str) -> None:
+    with CanModuleSet(ASSEMBLY, channel=channel), \
+            CanBus(interface="virtual", channel=channel, declared_order=UIDS) as bus:
+        bus.request_scan()
+        assert_same_chain(drive(bus, ChainAssembler(source="can"), complete_with(5)).chain,
+                          REFERENCE)
+
+
+def test_declared_order_is_what_the_bus_cannot_see(channel: str) -> None:
+    # The bus confirms presence, blobs and count, not the physical order: two
+    # swapped modules are accepted in the declared order (docs/can_protocol.md §3.7).
+    swapped = [UIDS[1], UIDS[0], *UIDS[2:]]
+    with CanModuleSet(ASSEMBLY, channel=channel):
+        result = enumerate_chain(interface="virtual", channel=channel, declared_order=swapped)
+    assert [m.record.uid for m in result.chain.modules] == swapped
+
+
+@pytest.mark.parametrize("declared, error, words", [
+    # fewer declared than plugged in
+    (UIDS[:4], AssemblyError, "more modules are on the bus than the 4 declared"),
+    # more declared than plugged in
+    (UIDS + [0x1234], AssemblyError, "but 1 more module(s) were declared"),
+    # a uid that is not on the bus
+    (UIDS[:2] + [0x1234] + UIDS[3:], BusTimeout, "declared position 2 (uid 0x0000000000001234)"),
+    # a uid declared twice
+    ([UIDS[0]] + UIDS[:4], AssemblyError, "both hold uid"),
+])
+def test_declared_order_is_refused(channel: str, declared, error, words: str) -> None:
+    with CanModuleSet(ASSEMBLY, channel=channel):
+        with pytest.raises(error) as info:
+            enumerate_chain(interface="virtual", channel=channel, declared_order=declared,
+                            retries=2)
+    assert words in str(info.value)
+    assert names_a_module(str(info.value))
+
+
+# --- runtime frames ------------------------------------------------------------------------------
+
+def test_sync_feedback_and_effort_commands(channel: str) -> None:
+    state = ([0.1, -0.2, 0.3, -0.4, 0.05], [0.5, -0.5, 1.0, -1.0, 0.2], [1.0, -2.0, 3.0, -4.0, 5.0])
+    cycles: list[int] = []
+    efforts: dict[int, float] = {}
+    done = threading.Event()
+
+    def on_effort(position: int, effort: float) -> None:
+        efforts[position] = effort
+        if len(efforts) == 5:
+            done.set()
+
+    with CanModuleSet(ASSEMBLY, channel=channel, state=lambda: state, on_sync=cycles.append,
+                      on_effort=on_effort) as modules:
+        result = enumerate_chain(interface="virtual", channel=channel)
+        scales = {m.position + 1: cp.RuntimeScale.from_record(m.record)
+                  for m in result.chain.modules}
+        with can.Bus(interface="virtual", channel=channel) as bus:
+            bus.send(can.Message(arbitration_id=cp.ID_SYNC, data=cp.encode_sync(7)[1],
+                                 is_extended_id=False))
+            feedback: dict[int, tuple[float, float, float]] = {}
+            deadline = time.monotonic() + 5.0
+            while len(feedback) < 5:
+                msg = bus.recv(0.1)
+                assert time.monotonic() < deadline, feedback
+                got = None if msg is None else cp.decode_feedback(
+                    msg.arbitration_id, bytes(msg.data), scales)
+                if got is not None:
+                    feedback[got[0]] = got[1:]
+            assert cycles == [7]
+            for i in range(5):
+                s = scales[i + 1]
+                for value, sent, lsb in zip(feedback[i + 1], (state[0][i], state[1][i],
+                                            state[2][i]), (s.position_lsb, s.velocity_lsb,
+                                                           s.effort_lsb)):
+                    assert abs(value - sent) <= 0.5 * lsb * (1 + 1e-9)
+            commands = {n: 0.25 * n for n in scales}
+            for can_id, data in cp.encode_efforts(commands, scales):
+                bus.send(can.Message(arbitration_id=can_id, data=data, is_extended_id=False))
+            assert done.wait(5.0)
+        for position, effort in efforts.items():
+            assert effort == pytest.approx(commands[position + 1],
+                                           abs=0.5 * scales[position + 1].effort_lsb)
+        assert list(modules.efforts()) == [efforts[i] for i in range(5)]
+
+
+# --- modrobot_can_scan --------------------------------------------------------------------------------
+
+def run_scan(*args: str) -> subprocess.CompletedProcess:
+    exe = shutil.which("modrobot_can_scan")
+    assert exe is not None, "modrobot_can_scan is not on PATH; source scripts/env.sh"
+    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=60)
+
+
+def test_scan_cli_prints_the_topic_chain() -> None:
+    result = run_scan("--sim", PAPER)
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    assert list(report) == ["uids", "type_names", "configuration_id", "frames", "elapsed_s"]
+    assert report["uids"] == [f"{u:#018x}" for u in UIDS]
+    assert report["type_names"] == list("babac")
+    assert report["configuration_id"] == REFERENCE.configuration_id
+    assert report["frames"] == 130 and report["elapsed_s"] > 0
+
+
+@pytest.mark.parametrize("seed", [1, 2])
+def test_scan_cli_with_faults(seed: int) -> None:
+    result = run_scan("--sim", PAPER, "--loss", "0.1", "--corrupt", "0.01", "--seed", str(seed))
+    if result.returncode == 0:
+        assert json.loads(result.stdout)["configuration_id"] == REFERENCE.configuration_id
+    else:
+        assert result.returncode == 1 and names_a_module(result.stderr), result.stderr
+
+
+def test_scan_cli_fails_naming_the_module() -> None:
+    result = run_scan("--sim", PAPER, "--silent", "2", "--retries", "2", "--timeout", "0.01")
+    assert result.returncode == 1 and result.stdout == ""
+    assert result.stderr.startswith("modrobot_can_scan: position 2 (node 3)")
+    assert f"{UIDS[1]:#018x} at position 1" in result.stderr
+
+
+def test_scan_cli_on_an_empty_bus() -> None:
+    result = run_scan("--interface", "virtual", "--channel", f"empty-{uuid.uuid4().hex}",
+                      "--retries", "1", "--timeout", "0.01")
+    assert result.returncode == 1
+    assert "position 0 (node 1): no module answered" in result.stderr
+
+
+@pytest.mark.parametrize("args, words", [
+    (["--sim", PAPER, "--loss", "2"], "not a probability"),
+    (["--sim", "no/such/assembly.yaml"], "does not exist"),
+])
+def test_scan_cli_refuses_bad_input(args: list[str], words: str) -> None:
+    result = run_scan(*args)
+    assert result.returncode == 2 and words in result.stderr
+
+
+# --- one behaviour, both backends ------------------------------------------------------------------
+
+@pytest.fixture(params=["topics", "can"])
+def backend(request: pytest.FixtureRequest, channel: str):
+    """``(bus, pump)`` of one backend with the paper's modules behind it.
+
+    ``pump()`` lets the modules and the bus run once (spins the executor for
+    the topic backend, whose traffic needs rclpy).
+    """
+    if request.param == "can":
+        with CanModuleSet(ASSEMBLY, channel=channel):
+            bus = open_bus("can", interface="virtual", channel=channel)
+            try:
+                yield bus, lambda: None
+            finally:
+                bus.shutdown()
+        return
+    pytest.importorskip("rclpy")
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from std_msgs.msg import Empty
+
+    from modrobot_msgs.msg import ModuleAnnouncement
+    from modrobot_ros.bus.topics import ANNOUNCE_QOS, REQUEST_QOS
+
+    ctx = request.getfixturevalue("ros_context")
+    sim = SimBus(ASSEMBLY)
+    probe = Node("probe", context=ctx)
+    modules = Node("modules", context=ctx)
+    pub = modules.create_publisher(ModuleAnnouncement, "modrobot/bus/announce", ANNOUNCE_QOS)
+
+    def answer(_msg: Empty) -> None:
+        for a in sim.announcements():
+            pub.publish(ModuleAnnouncement(uid=a.uid, position=a.position, parent=a.parent,
+                                           parent_connector=a.parent_connector,
+                                           has_successor=a.has_successor, blob=a.blob))
+
+    modules.create_subscription(Empty, "modrobot/bus/request", answer, REQUEST_QOS)
+    executor = SingleThreadedExecutor(context=ctx)
+    executor.add_node(probe)
+    executor.add_node(modules)
+    bus = open_bus("topics", node=probe)
+    # Wait until the request publisher and the modules' subscription have matched.
+    deadline = time.monotonic() + 10.0
+    while bus._pub.get_subscription_count() == 0 or pub.get_subscription_count() == 0:
+        executor.spin_once(timeout_sec=0.05)
+        assert time.monotonic() < deadline, "topic endpoints did not match"
+    try:
+        yield bus, lambda: executor.spin_once(timeout_sec=0.05)
+    finally:
+        bus.shutdown()
+        executor.shutdown()
+        probe.destroy_node()
+        modules.destroy_node()
+
+
+def test_backend_scan_gives_the_reference_chain(backend) -> None:
+    bus, pump = backend
+    bus.request_scan()
+    assembler = ChainAssembler(source=bus.name)
+    deadline = time.monotonic() + 10.0
+    while True:
+        pump()
+        now = time.monotonic()
+        while (ann := bus.recv(0.0 if bus.name == "topics" else 0.02)) is not None:
+            assembler.add(ann, now)
+        result = assembler.evaluate(now)
+        if result.state is BusState.COMPLETE:
+            break
+        assert now < deadline, result.message
+    assert_same_chain(result.chain, REFERENCE)
+    bus.shutdown()
+    bus.shutdown()  # harmless twice
+    with pytest.raises(BusError, match="shut down"):
+        bus.recv(0.0)
