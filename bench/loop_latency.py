@@ -54,11 +54,9 @@ CONFIG_ID = "bench-babac"
 Q0 = (0.3, -0.5, 0.8, 0.4, 0.05)
 #: The controller's joint-state timeout during a bench, ms: far above any pause here.
 STATE_TIMEOUT_MS = 600_000.0
-#: Executors the controller can be spun with (``main``: its own ``main()``).
+#: Executors the controller can be spun with (``main``: its own ``main()``;
+#: ``events``: rclpy's EventsExecutor through the node's SteppedEventsExecutor).
 EXECUTORS = ("main", "single", "multi", "events")
-#: EventsExecutor: the longest single wait of the spin loop, s (spin() itself
-#: never delivers anything in this rclpy, see docs/PERFORMANCE.md).
-EVENTS_SPIN_STEP_S = 1.0
 
 
 def default_domain_id(base: int) -> int:
@@ -156,39 +154,20 @@ def run_relay() -> None:
         rclpy.try_shutdown()
 
 
-def spin_events(executor, context) -> None:
-    """Spin an EventsExecutor in finite steps: its spin() busy-spins and delivers nothing."""
-    while context.ok():
-        executor.spin_once(timeout_sec=EVENTS_SPIN_STEP_S)
-
-
 def run_controller(executor_name: str, ros_args: list[str]) -> None:
     """ControllerNode spun with a chosen executor (``main`` is the node's own main())."""
     import rclpy
     from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
                                  SingleThreadedExecutor)
 
-    from modrobot_ros.nodes.controller import ControllerNode
+    from modrobot_ros.nodes.controller import ControllerNode, SteppedEventsExecutor
 
+    executors = {"single": SingleThreadedExecutor, "multi": MultiThreadedExecutor,
+                 "events": SteppedEventsExecutor}
     rclpy.init(args=["bench", *ros_args])
     node = ControllerNode()
     try:
-        if executor_name == "single":
-            executor = SingleThreadedExecutor()
-            executor.add_node(node)
-            executor.spin()
-        elif executor_name == "multi":
-            executor = MultiThreadedExecutor()
-            executor.add_node(node)
-            executor.spin()
-        elif executor_name == "events":
-            from rclpy.experimental import EventsExecutor
-
-            executor = EventsExecutor()
-            executor.add_node(node)
-            spin_events(executor, rclpy.get_default_context())
-        else:
-            raise ValueError(f"unknown executor {executor_name!r}")
+        rclpy.spin(node, executor=executors[executor_name]())
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:

@@ -31,6 +31,13 @@ state. A timer at ``rate_hz`` is the watchdog: a state received longer than
 
 Parameters: the fields of :class:`~modrobot_ros.controller.ControllerConfig`
 (defaults there and in ``config/controller.yaml``).
+
+Executor: ``main()`` spins the node with rclpy's (experimental)
+EventsExecutor, which, unlike the SingleThreadedExecutor, does not rebuild
+its wait set in Python on every wake-up: it halves the controller's CPU time
+at 1 kHz (docs/PERFORMANCE.md, "Control loop (issue 5)"). It is
+single-threaded too, so no two callbacks of this node ever overlap. See
+:class:`SteppedEventsExecutor` for the one way it must be driven in Jazzy.
 """
 
 from __future__ import annotations
@@ -69,6 +76,8 @@ STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        history=HistoryPolicy.KEEP_LAST)
 #: A state/reason entered again within this many seconds is not logged again.
 LOG_REPEAT_S = 1.0
+#: Longest single wait of :class:`SteppedEventsExecutor`, s.
+EVENTS_WAIT_S = 0.5
 
 
 def _seconds(stamp) -> float:
@@ -287,8 +296,45 @@ class ControllerNode(Node):
             self.get_logger().info(text)
 
 
+class SteppedEventsExecutor:
+    """rclpy's EventsExecutor, always waiting with a finite timeout.
+
+    In rclpy 7.1 (Jazzy) the EventsExecutor's ``spin()``, and its
+    ``spin_once()`` without a timeout (which ``rclpy.spin()`` calls), busy-spin
+    at 100 % CPU and run no callback at all, not even a timer's, and SIGTERM
+    does not stop them; ``spin_once(timeout_sec=...)`` works
+    (docs/PERFORMANCE.md, "Control loop (issue 5)"). This wrapper gives
+    ``rclpy.spin()`` what it calls, replacing "no timeout" by
+    :data:`EVENTS_WAIT_S`: waking up every ``EVENTS_WAIT_S`` when idle costs
+    nothing measurable.
+    """
+
+    def __init__(self) -> None:
+        from rclpy.experimental import EventsExecutor
+
+        self._executor = EventsExecutor()
+
+    @property
+    def context(self):
+        return self._executor.context
+
+    def add_node(self, node: Node) -> bool:
+        return self._executor.add_node(node)
+
+    def remove_node(self, node: Node) -> None:
+        self._executor.remove_node(node)
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        if timeout_sec is None or timeout_sec < 0:
+            timeout_sec = EVENTS_WAIT_S
+        self._executor.spin_once(timeout_sec=timeout_sec)
+
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        return self._executor.shutdown(timeout_sec)
+
+
 def main(args=None) -> None:
-    run_node(ControllerNode, args, name="modrobot_controller")
+    run_node(ControllerNode, args, name="modrobot_controller", executor=SteppedEventsExecutor)
 
 
 if __name__ == "__main__":
