@@ -20,7 +20,10 @@ Service ``~/move_to`` (modrobot_msgs/MoveTo): the paper's quintic to a goal.
 With ``trigger: joint_state`` (default) it computes once per received joint
 state, at once; with ``trigger: timer`` every 1/``rate_hz`` s with the latest
 state. A timer at ``rate_hz`` is the watchdog: a state received longer than
-``state_timeout_ms`` ago (monotonic clock) is stale. Each computation publishes
+``state_timeout_ms`` ago (monotonic clock) is stale, and the watchdog then
+computes (zero effort) at ``rate_hz``. Event-driven, it runs only while
+states are missing or stale: each joint state stops it, and it starts again
+when none has come for ``state_timeout_ms``. Each computation publishes
 
 * ``effort_controller/commands`` (std_msgs/Float64MultiArray, reliable,
   depth 10, the input of ros2_control's forward command controller): efforts
@@ -165,7 +168,17 @@ class ControllerNode(Node):
         self.create_subscription(JointTrajectory, "~/joint_trajectory", self._on_trajectory, 10)
         self.create_service(MoveTo, "~/move_to", self._on_move_to)
         self._event_driven = self.config.trigger == "joint_state"
-        self.create_timer(self.config.dt, self._on_timer)
+        self._timer = self.create_timer(self.config.dt, self._on_timer)
+        # Event-driven, the rate_hz timer is only the watchdog, and it is needed
+        # only while states are missing or stale: each joint state stops it and
+        # restarts the stale deadline, a timer of period state_timeout_ms; if
+        # that one fires, the watchdog runs again. A watchdog ticking at 1 kHz
+        # beside 1 kHz joint states costs a quarter of the controller's CPU time
+        # (docs/PERFORMANCE.md, "Control loop (issue 5)").
+        self._stale_deadline = None
+        if self._event_driven:
+            self._stale_deadline = self.create_timer(self._timeout_s, self._on_stale_deadline)
+            self._stale_deadline.cancel()  # the watchdog runs until the first joint state
         self.get_logger().info(
             f"{self.config.control_law} at {self.config.rate_hz:g} Hz, kp={list(self.config.kp)}, "
             f"kd={list(self.config.kd)}; waiting for a model on modrobot/model")
@@ -188,6 +201,9 @@ class ControllerNode(Node):
         self._joint_state = msg
         self._received = time.monotonic()
         if self._event_driven:
+            self._stale_deadline.reset()
+            if not self._timer.is_canceled():
+                self._timer.cancel()
             self._control(self._received)
 
     def _on_model(self, msg: RobotModelMsg) -> None:
@@ -241,6 +257,12 @@ class ControllerNode(Node):
         if self._event_driven and not self.core.is_stale(now, self._received):
             return
         self._control(now)
+
+    def _on_stale_deadline(self) -> None:
+        """No joint state for state_timeout_ms (event-driven): run the watchdog again."""
+        self._stale_deadline.cancel()
+        self._timer.reset()
+        self._on_timer()
 
     def _control(self, now: float) -> None:
         msg = self._joint_state
