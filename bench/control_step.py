@@ -86,8 +86,13 @@ def batch_time(fn, n: int) -> float:
     return (time.perf_counter() - t0) / n
 
 
-def setup(robot: RobotModel, law: str, rng: np.random.Generator, context):
-    """The node armed at q_hold, a joint state off it, and the bare step on the same numbers."""
+def setup(robot: RobotModel, law: str, rng: np.random.Generator, context, *,
+          check: bool = True):
+    """The node armed at q_hold, a joint state off it, and the bare step on the same numbers.
+
+    :param check: assert that the step's effort equals the bare step's and is not clipped.
+    :return: the node and the candidates ``{"bare", "step", "callback"}``.
+    """
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
 
@@ -132,9 +137,10 @@ def setup(robot: RobotModel, law: str, rng: np.random.Generator, context):
     def callback():
         node._on_joint_state(msg)
 
-    effort = step().effort
-    assert np.max(np.abs(effort - bare())) <= EFFORT_TOL, (effort, bare())
-    assert np.all(np.abs(effort) < robot.dh.joints[0].effort_max), "clipped: pick another state"
+    if check:
+        effort = step().effort
+        assert np.max(np.abs(effort - bare())) <= EFFORT_TOL, (effort, bare())
+        assert np.all(np.abs(effort) < node.core.effort_limits), "clipped: pick another state"
     return node, {"bare": bare, "step": step, "callback": callback}
 
 
@@ -206,14 +212,16 @@ def main(argv: list[str] | None = None) -> None:
     args = parser.parse_args(argv)
 
     import rclpy
+    import rclpy.logging
     from rclpy.context import Context
 
+    rclpy.logging.set_logger_level("modrobot_controller", rclpy.logging.LoggingSeverity.WARN)
     print(f"control step: median of {args.batches} interleaved batches of {args.batch} calls; "
           f"pin {pin.__version__}, numpy {np.__version__}")
     print(f"machine: {os.cpu_count()} cores, load average "
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} at the start")
     ctx = Context()
-    rclpy.init(context=ctx, domain_id=default_domain_id(150))
+    rclpy.init(context=ctx, domain_id=default_domain_id("control_step"))
     rng = np.random.default_rng(SEED)
     robots = {5: RobotModel(synthesize(load_assembly(
         ROOT / "config" / "assemblies" / "paper_babac.yaml"))), 7: chain_model(CHAINS[7])}

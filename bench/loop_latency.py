@@ -59,14 +59,20 @@ STATE_TIMEOUT_MS = 600_000.0
 EXECUTORS = ("main", "single", "multi", "events")
 
 
-def default_domain_id(base: int) -> int:
-    """A ROS domain id of this process's own: ``MODROBOT_BENCH_DOMAIN_ID`` or base + pid % 40.
+#: ROS domain ids of the benches, ``(first, count)`` each, disjoint so that
+#: benches running at the same time never see each other's topics. Node tests
+#: use 1..100 (test/ros_helpers.py) and the default domain is 0; Fast DDS
+#: allows up to 232.
+DOMAINS = {"loop_latency": (150, 30), "sustained_1khz": (180, 20), "soak": (200, 20),
+           "control_step": (220, 12)}
 
-    Node tests use 1..100 (test/ros_helpers.py) and the default domain is 0, so
-    the benches stay at 150 and above (Fast DDS allows up to 232).
-    """
+
+def default_domain_id(bench: str) -> int:
+    """A ROS domain id of this process's own: ``MODROBOT_BENCH_DOMAIN_ID``, or one of
+    ``bench``'s block of :data:`DOMAINS` picked by the process id."""
     env = os.environ.get("MODROBOT_BENCH_DOMAIN_ID")
-    return int(env) if env else base + os.getpid() % 40
+    first, count = DOMAINS[bench]
+    return int(env) if env else first + os.getpid() % count
 
 
 # --- child processes -----------------------------------------------------------------
@@ -228,6 +234,7 @@ class Probe:
         self._stamp_ns = time.time_ns()
         self.answer_ns: int | None = None
         self.answer: Float64MultiArray | None = None
+        self.received = 0  # commands received in all
         #: While lists: every command (arrival ns, data bytes) and every
         #: controller state (stamp ns, effort bytes) received.
         self.commands: list[tuple[int, bytes]] | None = None
@@ -236,6 +243,7 @@ class Probe:
     def _on_command(self, msg) -> None:
         self.answer_ns = time.perf_counter_ns()
         self.answer = msg
+        self.received += 1
         if self.commands is not None:
             self.commands.append((self.answer_ns, msg.data.tobytes()))
 
@@ -337,7 +345,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--period-ms", type=float, default=1.0, help="ping period, ms")
     parser.add_argument("--timeout-ms", type=float, default=50.0, help="answer timeout, ms")
     parser.add_argument("--domain-id", type=int, default=None,
-                        help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 150 + pid %% 40)")
+                        help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 150 + pid %% 30)")
     args, ros_args = parser.parse_known_args(argv)
     if args.role == "relay":
         run_relay()
@@ -350,7 +358,7 @@ def main(argv: list[str] | None = None) -> None:
     import rclpy
     from rclpy.context import Context
 
-    domain_id = args.domain_id if args.domain_id is not None else default_domain_id(150)
+    domain_id = args.domain_id if args.domain_id is not None else default_domain_id("loop_latency")
     log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"loop_latency_{os.getpid()}.log"
     params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": args.trigger}
     candidates = {"controller": controller_command(args.executor, params),

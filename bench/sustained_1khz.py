@@ -153,13 +153,13 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--trigger", choices=("joint_state", "timer"), default="joint_state")
     parser.add_argument("--no-relay", action="store_true", help="skip the relay run")
     parser.add_argument("--domain-id", type=int, default=None,
-                        help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 190 + pid %% 40)")
+                        help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 180 + pid %% 20)")
     args = parser.parse_args(argv)
 
     import rclpy
     from rclpy.context import Context
 
-    domain_id = args.domain_id if args.domain_id is not None else default_domain_id(190)
+    domain_id = args.domain_id if args.domain_id is not None else default_domain_id("sustained_1khz")
     period_s = 1.0 / args.rate_hz
     log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"sustained_{os.getpid()}.log"
     print(f"sustained: {args.seconds:g} s at {args.rate_hz:g} Hz, controller executor "
