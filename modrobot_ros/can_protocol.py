@@ -78,6 +78,8 @@ SEGMENTS_PER_SLOT = 64
 SEGMENT_SIZE = 8
 #: Segments one BLOB_REQ can ask for (24-bit mask).
 REQUEST_MASK_BITS = 24
+#: Longest blob a transfer can carry (64 segments of 8 bytes).
+MAX_BLOB = SEGMENTS_PER_SLOT * SEGMENT_SIZE
 #: Distinct copies of one segment a controller keeps during a transfer.
 MAX_COPIES = 4
 
@@ -319,8 +321,8 @@ def _flags(has_successor: bool, enable_out: bool, session: int) -> int:
 def encode_info(node: int, info: Info) -> tuple[int, bytes]:
     """INFO of ``node``: successor flag, session, blob length and fingerprint."""
     _check_node(node)
-    if not 0 < info.length <= SEGMENTS_PER_SLOT * SEGMENT_SIZE:
-        raise ValueError(f"blob length {info.length} is outside 1..{SEGMENTS_PER_SLOT * SEGMENT_SIZE}")
+    if not 0 < info.length <= MAX_BLOB:
+        raise ValueError(f"blob length {info.length} is outside 1..{MAX_BLOB}")
     can_id = ID_INFO_BASE + node
     payload = INFO.pack(_flags(info.has_successor, info.enable_out, info.session), info.length,
                         info.fingerprint & 0xFFFFFFFF)
@@ -336,7 +338,7 @@ def decode_info(can_id: int, data: bytes | bytearray) -> tuple[int, Info] | None
     if payload is None or len(payload) != INFO.size:
         return None
     flags, length, fingerprint = INFO.unpack(payload)
-    if flags & FLAG_RESERVED or not 0 < length <= SEGMENTS_PER_SLOT * SEGMENT_SIZE:
+    if flags & FLAG_RESERVED or not 0 < length <= MAX_BLOB:
         return None
     return node, Info(has_successor=bool(flags & FLAG_HAS_SUCCESSOR),
                       enable_out=bool(flags & FLAG_ENABLE_OUT),
@@ -445,8 +447,8 @@ def segments(blob: bytes) -> list[bytes]:
 
     :raises ValueError: for an empty blob or one longer than 512 bytes.
     """
-    if not 0 < len(blob) <= SEGMENTS_PER_SLOT * SEGMENT_SIZE:
-        raise ValueError(f"blob length {len(blob)} is outside 1..{SEGMENTS_PER_SLOT * SEGMENT_SIZE}")
+    if not 0 < len(blob) <= MAX_BLOB:
+        raise ValueError(f"blob length {len(blob)} is outside 1..{MAX_BLOB}")
     return [bytes(blob[i:i + SEGMENT_SIZE]) for i in range(0, len(blob), SEGMENT_SIZE)]
 
 
@@ -602,7 +604,10 @@ class RuntimeScale:
 
     @classmethod
     def from_limits(cls, velocity_max: float, effort_max: float) -> "RuntimeScale":
-        """LSBs for a joint with these limits (> 0): full scale ±4 × velocity_max, ±2 × effort_max."""
+        """LSBs for a joint with these limits (> 0).
+
+        Full scale is ±4 × velocity_max and ±2 × effort_max.
+        """
         for name, value in (("velocity_max", velocity_max), ("effort_max", effort_max)):
             if not (math.isfinite(value) and value > 0):
                 raise ValueError(f"{name} (={value}) must be finite and > 0")
@@ -612,7 +617,10 @@ class RuntimeScale:
 
     @classmethod
     def from_record(cls, record) -> "RuntimeScale":
-        """LSBs of a :class:`~modrobot_ros.records.ModuleRecord` (use the record decoded from its blob)."""
+        """LSBs of a :class:`~modrobot_ros.records.ModuleRecord`.
+
+        Use the record as decoded from its blob (float32 limits), as both ends do.
+        """
         return cls.from_limits(record.joint.velocity_max, record.joint.effort_max)
 
 
@@ -716,7 +724,7 @@ STUFFED_REGION_BITS = 34
 
 
 def frame_bits(data_len: int, *, worst_case: bool = True) -> int:
-    """Bits on the wire of one classic base frame with ``data_len`` data bytes, intermission included.
+    """Bits on the wire of a classic base frame with ``data_len`` data bytes (with intermission).
 
     Without stuffing ``47 + 8 n``; with worst-case stuffing (Davis et al. 2007,
     eq. 1) ``47 + 8 n + floor((34 + 8 n - 1) / 4)``: 55 bits for n = 0, 135 for

@@ -233,7 +233,7 @@ def test_lossy_canbus_never_completes_with_a_wrong_chain(channel: str, seed: int
     assert not wrong
 
 
-# --- the other faults -------------------------------------------------------------------------------
+# --- the other faults -----------------------------------------------------------------------------
 
 @pytest.mark.parametrize("source, target", [(0, 2), (1, 4), (3, 0)])
 def test_duplicate_uid_is_named(channel: str, source: int, target: int) -> None:
@@ -362,7 +362,7 @@ def test_silent_module_at_runtime_is_noticed(channel: str) -> None:
         assert "position 3" in bus.last_error
 
 
-# --- the declared-order fallback -------------------------------------------------------------------
+# --- the declared-order fallback ------------------------------------------------------------------
 
 def test_declared_order_is_confirmed(channel: str) -> None:
     # Without a working enable line (every line broken) only the fallback works.
@@ -455,7 +455,7 @@ def test_sync_feedback_and_effort_commands(channel: str) -> None:
         assert list(modules.efforts()) == [efforts[i] for i in range(5)]
 
 
-# --- modrobot_can_scan --------------------------------------------------------------------------------
+# --- modrobot_can_scan ----------------------------------------------------------------------------
 
 def run_scan(*args: str) -> subprocess.CompletedProcess:
     exe = shutil.which("modrobot_can_scan")
@@ -506,7 +506,7 @@ def test_scan_cli_refuses_bad_input(args: list[str], words: str) -> None:
     assert result.returncode == 2 and words in result.stderr
 
 
-# --- one behaviour, both backends ------------------------------------------------------------------
+# --- one behaviour, both backends -----------------------------------------------------------------
 
 @pytest.fixture(params=["topics", "can"])
 def backend(request: pytest.FixtureRequest, channel: str):

@@ -381,8 +381,8 @@ class _Engine:
             if strict:
                 raise BlobError(
                     f"module at position {position} (node {t.node}, uid {uid:#018x} by its "
-                    f"unverified header): its blob arrived intact (CRC-32C {t.info.fingerprint:#010x}"
-                    f" matches) but is invalid: {err}") from err
+                    f"unverified header): its blob arrived intact (CRC-32C "
+                    f"{t.info.fingerprint:#010x} matches) but is invalid: {err}") from err
             record, error = None, str(err)
         return ModuleEntry(position=position, node=t.node, uid=uid,
                            has_successor=t.info.has_successor, fingerprint=t.info.fingerprint,
