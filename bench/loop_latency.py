@@ -86,8 +86,9 @@ def controller_command(executor: str, params: dict[str, str]) -> list[str]:
             "--executor", executor, *ros_args]
 
 
-def relay_command() -> list[str]:
-    return [sys.executable, str(Path(__file__).resolve()), "--role", "relay"]
+def relay_command(executor: str = "single") -> list[str]:
+    return [sys.executable, str(Path(__file__).resolve()), "--role", "relay",
+            "--relay-executor", executor]
 
 
 def start_child(command: list[str], domain_id: int, log_path: Path) -> subprocess.Popen:
@@ -126,8 +127,12 @@ def rss_bytes(pid: int) -> int:
     raise RuntimeError(f"no VmRSS for pid {pid}")
 
 
-def run_relay() -> None:
-    """The bare baseline: subscribe JointState, publish its positions, nothing else."""
+def run_relay(executor_name: str) -> None:
+    """The bare baseline: subscribe JointState, publish its positions, nothing else.
+
+    :param executor_name: ``single``: ``rclpy.spin()``'s default executor (the
+        bare rclpy node); ``events``: the controller's SteppedEventsExecutor.
+    """
     import rclpy
     from rclpy.executors import ExternalShutdownException
     from rclpy.node import Node
@@ -152,7 +157,12 @@ def run_relay() -> None:
     rclpy.init()
     node = Relay()
     try:
-        rclpy.spin(node)
+        if executor_name == "events":
+            from modrobot_ros.nodes.controller import SteppedEventsExecutor
+
+            rclpy.spin(node, executor=SteppedEventsExecutor())
+        else:
+            rclpy.spin(node)
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     finally:
@@ -189,9 +199,11 @@ class Probe:
     :param context: an initialised rclpy context on the bench's domain.
     :param watch_state: also record the controller's ``~/state`` (stamp and
         effort), which tells which joint state each command answered.
+    :param executor: ``single`` (rclpy's SingleThreadedExecutor) or ``events``
+        (the controller's SteppedEventsExecutor) to wait for the answers with.
     """
 
-    def __init__(self, context, *, watch_state: bool = False) -> None:
+    def __init__(self, context, *, watch_state: bool = False, executor: str = "single") -> None:
         import rclpy
         from rclpy.executors import SingleThreadedExecutor
         from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -211,7 +223,13 @@ class Probe:
         # little as possible, since its cost is in every measured number.
         self.node = rclpy.create_node("latency_probe", context=context,
                                       start_parameter_services=False)
-        self.executor = SingleThreadedExecutor(context=context)
+        if executor == "events":
+            from rclpy.experimental import EventsExecutor
+
+            # Always with a timeout here: see SteppedEventsExecutor.
+            self.executor = EventsExecutor(context=context)
+        else:
+            self.executor = SingleThreadedExecutor(context=context)
         self.executor.add_node(self.node)
         n = self.node
         dh = synthesize(load_assembly(PAPER))
@@ -336,8 +354,10 @@ def main(argv: list[str] | None = None) -> None:
                         help=argparse.SUPPRESS)
     parser.add_argument("--executor", choices=EXECUTORS, default="main",
                         help="executor the controller spins with (main: its own main())")
-    parser.add_argument("--trigger", choices=("joint_state", "timer"), default="joint_state",
-                        help="the controller's trigger parameter")
+    parser.add_argument("--relay-executor", choices=("single", "events"), default="single",
+                        help="executor of the relay (single: rclpy.spin()'s default)")
+    parser.add_argument("--probe-executor", choices=("single", "events"), default="single",
+                        help="executor this process waits for the answers with")
     parser.add_argument("--rounds", type=int, default=3,
                         help="rounds; each runs the controller and the relay once, in ABBA order")
     parser.add_argument("--samples", type=int, default=3000, help="measured answers per run")
@@ -348,7 +368,7 @@ def main(argv: list[str] | None = None) -> None:
                         help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 150 + pid %% 30)")
     args, ros_args = parser.parse_known_args(argv)
     if args.role == "relay":
-        run_relay()
+        run_relay(args.relay_executor)
         return
     if args.role == "controller":
         run_controller(args.executor, ros_args[ros_args.index("--ros-args"):]
@@ -360,17 +380,22 @@ def main(argv: list[str] | None = None) -> None:
 
     domain_id = args.domain_id if args.domain_id is not None else default_domain_id("loop_latency")
     log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"loop_latency_{os.getpid()}.log"
-    params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": args.trigger}
+    # Event-driven (the default trigger) only: with trigger=timer a command is
+    # sent every period whatever arrived, so "the first command after the ping"
+    # is often computed from the previous joint state. bench/sustained_1khz.py
+    # matches commands to joint states and measures both triggers.
+    params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": "joint_state"}
     candidates = {"controller": controller_command(args.executor, params),
-                  "relay": relay_command()}
+                  "relay": relay_command(args.relay_executor)}
     print(f"loop latency: {args.rounds} rounds x {args.samples} answers (+{args.warmup} warm-up), "
           f"ping-pong every {args.period_ms:g} ms, controller executor '{args.executor}', "
-          f"trigger '{args.trigger}', ROS domain {domain_id}; child logs: {log_path}")
+          f"relay executor '{args.relay_executor}', probe executor "
+          f"'{args.probe_executor}', ROS domain {domain_id}; child logs: {log_path}")
     print(f"machine: {os.cpu_count()} cores, load average "
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} at the start")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
-    probe = Probe(ctx)
+    probe = Probe(ctx, executor=args.probe_executor)
     results: dict[str, list[float]] = {name: [] for name in candidates}
     per_round: dict[str, list[float]] = {name: [] for name in candidates}
     cpu: dict[str, list[float]] = {name: [] for name in candidates}
