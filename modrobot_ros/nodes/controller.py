@@ -168,17 +168,18 @@ class ControllerNode(Node):
         self.create_subscription(JointTrajectory, "~/joint_trajectory", self._on_trajectory, 10)
         self.create_service(MoveTo, "~/move_to", self._on_move_to)
         self._event_driven = self.config.trigger == "joint_state"
-        self._timer = self.create_timer(self.config.dt, self._on_timer)
-        # Event-driven, the rate_hz timer is only the watchdog, and it is needed
-        # only while states are missing or stale: each joint state stops it and
-        # restarts the stale deadline, a timer of period state_timeout_ms; if
-        # that one fires, the watchdog runs again. A watchdog ticking at 1 kHz
+        # Event-driven, the timer is only the watchdog, needed at rate_hz only
+        # while states are missing or stale: each joint state restarts it with
+        # the period state_timeout_ms, so it fires only when states stop, and
+        # from then on it runs at rate_hz again. A watchdog ticking at 1 kHz
         # beside 1 kHz joint states costs a quarter of the controller's CPU time
-        # (docs/PERFORMANCE.md, "Control loop (issue 5)").
-        self._stale_deadline = None
-        if self._event_driven:
-            self._stale_deadline = self.create_timer(self._timeout_s, self._on_stale_deadline)
-            self._stale_deadline.cancel()  # the watchdog runs until the first joint state
+        # (docs/PERFORMANCE.md, "Control loop (issue 5)"). (Restarted and
+        # re-timed, never cancelled: rclpy raises on a timer cancelled between
+        # being ready and being called.)
+        self._timer = self.create_timer(self.config.dt, self._on_timer)
+        self._timer_period_ns = self._timer.timer_period_ns
+        self._rate_period_ns = self._timer_period_ns
+        self._deadline_period_ns = int(round(self._timeout_s * 1e9))
         self.get_logger().info(
             f"{self.config.control_law} at {self.config.rate_hz:g} Hz, kp={list(self.config.kp)}, "
             f"kd={list(self.config.kd)}; waiting for a model on modrobot/model")
@@ -201,9 +202,7 @@ class ControllerNode(Node):
         self._joint_state = msg
         self._received = time.monotonic()
         if self._event_driven:
-            self._stale_deadline.reset()
-            if not self._timer.is_canceled():
-                self._timer.cancel()
+            self._restart_timer(self._deadline_period_ns)
             self._control(self._received)
 
     def _on_model(self, msg: RobotModelMsg) -> None:
@@ -253,16 +252,20 @@ class ControllerNode(Node):
     # --- output ------------------------------------------------------------
     def _on_timer(self) -> None:
         now = time.monotonic()
-        # Event-driven: the timer is only the watchdog for stale or missing states.
-        if self._event_driven and not self.core.is_stale(now, self._received):
-            return
+        if self._event_driven:
+            # The watchdog for stale or missing states. Fired with the deadline
+            # period: no joint state for state_timeout_ms, watch at rate_hz again.
+            if self._timer_period_ns != self._rate_period_ns:
+                self._restart_timer(self._rate_period_ns)
+            if not self.core.is_stale(now, self._received):
+                return
         self._control(now)
 
-    def _on_stale_deadline(self) -> None:
-        """No joint state for state_timeout_ms (event-driven): run the watchdog again."""
-        self._stale_deadline.cancel()
+    def _restart_timer(self, period_ns: int) -> None:
+        """Start the timer's period (ns) over from now."""
+        if period_ns != self._timer_period_ns:
+            self._timer.timer_period_ns = self._timer_period_ns = period_ns
         self._timer.reset()
-        self._on_timer()
 
     def _control(self, now: float) -> None:
         msg = self._joint_state
