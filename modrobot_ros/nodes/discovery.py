@@ -11,17 +11,27 @@ Thin adapter around :class:`modrobot_ros.discovery.ChainAssembler` and a
 * ``/diagnostics`` (diagnostic_msgs/DiagnosticArray): one ERROR status per
   failing module, naming its id and the reason; OK once the chain is valid.
 * ``~/rescan`` (modrobot_msgs/Rescan): forget everything and enumerate again.
+
+Backends (``bus``): ``topics`` (the simulated bus of ``modrobot_sim``) or
+``can`` (the modrobot CAN protocol on a python-can bus, ``docs/can_protocol.md``;
+``can_interface``, ``can_channel``, ``can_bitrate``, ``declared_order``).
+:data:`BUS_OPTIONS` maps each name to the keyword arguments of its
+constructor, built from the parameters, so a third bus is one entry there.
 """
 
 from __future__ import annotations
 
 import time
+from typing import Any, Callable
 
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
+from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.node import Node
+from rclpy.parameter import Parameter
 
 from modrobot_msgs.msg import BusStatus, ModuleChain
 from modrobot_msgs.srv import Rescan
+from modrobot_ros import can_protocol as cp
 from modrobot_ros.bus import open_bus
 from modrobot_ros.discovery import BusState, ChainAssembler, Evaluation
 from modrobot_ros.errors import ModRobotError
@@ -31,6 +41,48 @@ from modrobot_ros.nodes.conversions import chain_to_msg
 #: How often a persisting fault is re-reported on /diagnostics, s.
 DIAGNOSTICS_PERIOD = 1.0
 
+#: What the ``can`` backend reads (python-can ``can_filters``): identifiers
+#: 0x400-0x7FF, i.e. blob segments, INFO, heartbeats and BOOT. The runtime
+#: frames below 0x400 (SYNC, EFFORT, FEEDBACK: about 7 per cycle, 7 kHz for 5
+#: modules at 1 kHz) would otherwise wake its receive thread for nothing; on
+#: socketcan the kernel drops them.
+DISCOVERY_FILTERS = [{"can_id": cp.ID_SEGMENT_BASE, "can_mask": 0x400, "extended": False}]
+
+
+def parse_uids(name: str, texts: list[str] | None) -> list[int] | None:
+    """The uids of a string-array parameter (``"0x..."`` or decimal); None if it is empty.
+
+    Uids are 64-bit unsigned and the derived ones have the top bit set, which a
+    ROS integer parameter (int64) cannot hold: hence strings.
+
+    :raises ValueError: naming the parameter and the entry.
+    """
+    if not texts:
+        return None
+    uids = []
+    for text in texts:
+        try:
+            uid = int(text, 0)
+        except ValueError as err:
+            raise ValueError(f"parameter {name}: entry {text!r} is not a uid (write 0x... or "
+                             f"decimal)") from err
+        if not 0 < uid < 1 << 64:
+            raise ValueError(f"parameter {name}: uid {text!r} is outside 1..2**64-1")
+        uids.append(uid)
+    return uids
+
+
+#: Backend name -> the keyword arguments of its constructor, from the node and its
+#: parameters (see :meth:`DiscoveryNode._declare_parameters`).
+BUS_OPTIONS: dict[str, Callable[[Node, dict[str, Any]], dict[str, Any]]] = {
+    "topics": lambda node, p: {"node": node, "topic_prefix": p["topic_prefix"]},
+    "can": lambda node, p: {
+        "interface": p["can_interface"], "channel": p["can_channel"],
+        "bitrate": p["can_bitrate"],
+        "declared_order": parse_uids("declared_order", p["declared_order"]),
+        "can_kwargs": {"can_filters": DISCOVERY_FILTERS}},
+}
+
 
 class DiscoveryNode(Node):
     """ROS adapter: bus → ChainAssembler → chain, status and diagnostics."""
@@ -38,7 +90,7 @@ class DiscoveryNode(Node):
     def __init__(self, **kwargs) -> None:
         super().__init__("modrobot_discovery", **kwargs)
         # Declare all parameters.
-        bus_name = declare(self, "bus", "topics", "module bus backend: topics (can: see docs)")
+        bus_name = declare(self, "bus", "topics", "module bus backend: topics or can")
         prefix = declare(self, "topic_prefix", "modrobot", "prefix of the bus topics")
         period = declare(self, "poll_period_s", 0.02, "how often the bus is read and judged, s")
         heartbeat_timeout = declare(self, "heartbeat_timeout_s", 1.0,
@@ -46,12 +98,32 @@ class DiscoveryNode(Node):
         settle = declare(self, "settle_time_s", 1.0,
                          "how long an incomplete chain may wait for a module before it is a "
                          "fault, s")
+        params = {
+            "topic_prefix": prefix,
+            "can_interface": declare(self, "can_interface", "socketcan",
+                                     "bus can: python-can interface (socketcan for hardware; "
+                                     "virtual only within one process)"),
+            "can_channel": declare(self, "can_channel", "can0", "bus can: python-can channel"),
+            "can_bitrate": declare(self, "can_bitrate", 1_000_000, "bus can: bit rate, bit/s"),
+            # A typed declaration: rclpy cannot infer a type from []; unset reads as None.
+            "declared_order": self.declare_parameter(
+                "declared_order", Parameter.Type.STRING_ARRAY, ParameterDescriptor(
+                    description="bus can: module uids base first (strings, 0x...), to address "
+                                "them in that order without an enable line; empty = use the "
+                                "enable line", read_only=True)).value,
+        }
         for name, value in (("poll_period_s", period), ("heartbeat_timeout_s", heartbeat_timeout),
-                            ("settle_time_s", settle)):
+                            ("settle_time_s", settle), ("can_bitrate", params["can_bitrate"])):
             if not value > 0:
                 raise ValueError(f"parameter {name} (={value}) must be > 0")
-        self.bus = open_bus(bus_name, node=self, topic_prefix=prefix) if bus_name == "topics" \
-            else open_bus(bus_name)
+        if bus_name not in BUS_OPTIONS:
+            raise ValueError(f"parameter bus (={bus_name!r}) must be one of "
+                             f"{', '.join(sorted(BUS_OPTIONS))}")
+        self.bus = open_bus(bus_name, **BUS_OPTIONS[bus_name](self, params))
+        # The can backend numbers its full enumerations; announcements of an older
+        # one may name positions that have moved (a module inserted in the middle).
+        self._generation = getattr(self.bus, "generation", None)
+        self._last_bus_error = ""
         self.assembler = ChainAssembler(source=self.bus.name, heartbeat_timeout=heartbeat_timeout,
                                         settle_time=settle)
         self._chain_pub = self.create_publisher(ModuleChain, "modrobot/chain", LATCHED_QOS)
@@ -79,11 +151,23 @@ class DiscoveryNode(Node):
 
     def _poll(self) -> None:
         now = time.monotonic()
+        received = []
         try:
             while (ann := self.bus.recv(0.0)) is not None:
-                self.assembler.add(ann, now)
+                received.append(ann)
         except ModRobotError as err:
             self.get_logger().error(f"bus read failed: {err}", throttle_duration_sec=1.0)
+        # Read the generation after draining: announcements of a new enumeration
+        # are queued only after it increased, so none of this batch is forgotten.
+        # (A batch may still start with a few of the old one's last heartbeats,
+        # which re-announce modules upstream of any change, so they are current.)
+        generation = getattr(self.bus, "generation", None)
+        if generation != self._generation:
+            self._generation = generation
+            self.assembler.clear()
+        for ann in received:
+            self.assembler.add(ann, now)
+        self._note_bus_error()
         result = self.assembler.evaluate(now)
         self._publish_status(result)
         if result.state is BusState.COMPLETE and result.chain is not None:
@@ -95,8 +179,18 @@ class DiscoveryNode(Node):
                     f"chain complete: [{types}], {len(result.chain.modules)} modules, "
                     f"configuration {self._published_id}")
                 self._publish_diagnostics(result, force=True)
-        elif result.state is BusState.FAULT:
+        elif result.state is BusState.FAULT or self._last_bus_error:
             self._publish_diagnostics(result)
+
+    def _note_bus_error(self) -> None:
+        """Log the bus's own last error (the can backend's failed enumeration) once."""
+        error = getattr(self.bus, "last_error", "")
+        if error != self._last_bus_error:
+            if error:
+                self.get_logger().error(f"{self.bus.name} bus: {error}")
+            elif self._last_bus_error:
+                self.get_logger().info(f"{self.bus.name} bus: the last enumeration succeeded")
+            self._last_bus_error = error
 
     def _publish_status(self, result: Evaluation) -> None:
         config = result.chain.configuration_id if result.chain is not None else ""
@@ -125,6 +219,12 @@ class DiscoveryNode(Node):
                 level=DiagnosticStatus.OK, name="modrobot_discovery: chain",
                 message=result.message, hardware_id=self.bus.name,
                 values=[KeyValue(key="configuration_id", value=result.chain.configuration_id)]))
+        if self._last_bus_error:
+            # Why the bus could not enumerate (e.g. a silent module): the assembler may
+            # only see the modules before it, or none at all.
+            array.status.append(DiagnosticStatus(
+                level=DiagnosticStatus.ERROR, name=f"modrobot_discovery: {self.bus.name} bus",
+                message=self._last_bus_error, hardware_id=self.bus.name))
         for fault in result.faults:
             array.status.append(DiagnosticStatus(
                 level=DiagnosticStatus.ERROR, name=f"modrobot_discovery: module {fault.uid:#018x}",
