@@ -235,7 +235,8 @@ class Probe:
         dh = synthesize(load_assembly(PAPER))
         self._model_pub = n.create_publisher(RobotModelMsg, "modrobot/model", LATCHED_QOS)
         self._bus_pub = n.create_publisher(BusStatus, "modrobot/bus_status", LATCHED_QOS)
-        self._model_pub.publish(model_to_msg(dh, CONFIG_ID, n.get_clock().now().to_msg()))
+        self.model_msg = model_to_msg(dh, CONFIG_ID, n.get_clock().now().to_msg())
+        self._model_pub.publish(self.model_msg)
         self._bus_pub.publish(BusStatus(state=BusStatus.COMPLETE, configuration_id=CONFIG_ID,
                                         modules_seen=dh.nq))
         self._state_pub = n.create_publisher(JointState, "joint_states", SIM_STATE_QOS)

@@ -10,14 +10,22 @@ Set-up: the measuring side of ``bench/loop_latency.py`` (model, COMPLETE bus
 status, the simulator's QoS), but free-running: a joint state is published at
 every 1 ms slot whether or not the previous one was answered, like a driver
 or the simulator with ``lockstep: false``. Each joint state's positions
-differ (q0 plus 1e-7 rad per cycle on joint 1), so each gives its own effort;
-the controller's ``~/state`` (stamped with the joint state it used, carrying
-the effort it sent) tells which joint state each command answered. A joint
-state with no matching command was dropped (best-effort, depth 1: a newer one
-replaced it while the controller was busy) and counts as not answered. The
-same run is then repeated with the bare relay of ``bench/loop_latency.py``
-(it answers with the positions themselves) as the floor, unless
-``--no-relay``.
+differ (q0 plus 1e-7 rad per cycle on joint 1), so each gives its own effort,
+and the commands are matched to the joint states after the run:
+
+* ``controller``: a replica :class:`ControllerCore` here, armed at q0 from the
+  same model message, computes the effort each joint state must get (the same
+  bits: same inputs, same code); nothing else subscribes to the controller;
+* ``controller + ~/state subscriber`` (``--watch-state``): the controller's
+  ``~/state`` (stamped with the joint state it used, carrying the effort it
+  sent) is subscribed and tells which joint state each command answered, as
+  when a monitor or the demo records it; that subscriber costs the controller
+  a reliable delivery per cycle;
+* ``relay``: the bare relay of ``bench/loop_latency.py`` answers with the
+  positions themselves (the floor; skip with ``--no-relay``).
+
+A joint state with no matching command was dropped (best effort, depth 1: a
+newer one replaced it while the receiver was busy) and counts as not answered.
 
 The source's own timing is reported too: Python wakes up late now and then,
 and a slot missed by more than a period is skipped (not published).
@@ -38,8 +46,9 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-from loop_latency import (EXECUTORS, STATE_TIMEOUT_MS, Probe, Q0, controller_command,  # noqa: E402
-                          cpu_seconds, default_domain_id, relay_command, start_child, stop_child)
+from loop_latency import (CONFIG_ID, EXECUTORS, STATE_TIMEOUT_MS, Probe, Q0,  # noqa: E402
+                          controller_command, cpu_seconds, default_domain_id, relay_command,
+                          start_child, stop_child)
 
 #: Latency histogram bin edges, µs (the last bin is open).
 LATENCY_EDGES_US = (0, 100, 200, 300, 400, 500, 600, 700, 800, 900, 1000, 1500, 2000, 5000)
@@ -48,13 +57,11 @@ SPACING_EDGES_US = (0, 50, 100, 200, 300, 500, 1000, 2000)
 BAR = 50
 
 
-def stream(probe: Probe, seconds: float, period_s: float, *, key) -> dict:
-    """Publish a joint state every ``period_s`` for ``seconds``; match the answers.
+def stream(probe: Probe, seconds: float, period_s: float) -> dict:
+    """Publish a joint state every ``period_s`` for ``seconds``, recording what was received.
 
-    :param key: ``key(sent_q_bytes, stamp_ns) -> answer key``: how an answer
-        is recognised; the answers are matched to what was sent after the run.
-    :return: send times, answer latencies (ns, None when unanswered) and
-        source statistics.
+    :return: send times, the positions (bytes) and stamp of each joint state
+        sent, the commands (and states) received, and source statistics.
     """
     cycles = int(round(seconds / period_s))
     probe.commands, probe.states = [], []
@@ -75,32 +82,66 @@ def stream(probe: Probe, seconds: float, period_s: float, *, key) -> dict:
         q[0] = Q0[0] + 1e-7 * k
         sent, stamp = probe.publish_state(q.tolist())
         sent_ns.append(sent)
-        keys.append(key(q.tobytes(), stamp))
+        keys.append((q.tobytes(), stamp))
     probe.spin_until(time.monotonic() + 0.5)  # the last answers
     return {"sent_ns": sent_ns, "keys": keys, "skipped": skipped, "late_us": late_us,
             "commands": probe.commands, "states": probe.states, "cycles": cycles}
 
 
-def match(run: dict, *, by_state: bool) -> tuple[list[float | None], list[int]]:
-    """Latency in µs of each sent joint state's answer (None: none), and command arrivals."""
+def replica_efforts(probe: Probe, positions: list[bytes], rate_hz: float) -> list[bytes]:
+    """The effort (bytes) the controller must send for each of ``positions``.
+
+    A :class:`ControllerCore` with the controller's settings and the model
+    rebuilt from the same message, armed at q0 as the controller was by
+    :meth:`Probe.wait_ready`: holding, its effort depends on q only.
+    """
+    from modrobot_ros.controller import ControllerConfig, ControllerCore
+    from modrobot_ros.model import RobotModel
+    from modrobot_ros.nodes.conversions import model_from_msg
+
+    core = ControllerCore(ControllerConfig(state_timeout_ms=STATE_TIMEOUT_MS, rate_hz=rate_hz))
+    core.set_model(RobotModel(model_from_msg(probe.model_msg)), CONFIG_ID)
+    core.set_bus_status(True, CONFIG_ID)
+    names = list(probe.state.name)
+    dq = np.zeros(len(names))
+    core.update(0.0, 0.0, names, np.array(Q0), dq)
+    return [core.update(0.0, 0.0, names, np.frombuffer(q), dq).effort.tobytes()
+            for q in positions]
+
+
+def match(run: dict, how: str, *, probe: Probe | None = None,
+          rate_hz: float = 1000.0) -> tuple[list[float | None], list[int], int]:
+    """Latency in µs of each sent joint state's answer (None: none).
+
+    :param how: ``echo`` (the relay: the answer is the positions), ``replica``
+        (the efforts of :func:`replica_efforts`) or ``state`` (through ``~/state``).
+    :return: the latencies, the command arrival times (ns) and the number of
+        commands that matched no joint state.
+    """
     commands = run["commands"]
-    if by_state:
+    positions = [q for q, _ in run["keys"]]
+    if how == "state":
         # ~/state carries the joint state's stamp and the effort sent for it.
         effort_to_stamp = {effort: stamp for stamp, effort in run["states"]}
-        answer_of = {}
-        for arrival, data in commands:
-            stamp = effort_to_stamp.get(data)
-            if stamp is not None:
-                answer_of.setdefault(stamp, arrival)
+        wanted = [stamp for _, stamp in run["keys"]]
+        answer_key = effort_to_stamp.get
+    elif how == "replica":
+        wanted = replica_efforts(probe, positions, rate_hz)
+        answer_key = bytes
     else:
-        answer_of = {}
-        for arrival, data in commands:
-            answer_of.setdefault(data, arrival)
+        wanted = positions
+        answer_key = bytes
+    answer_of: dict = {}
+    for arrival, data in commands:
+        key = answer_key(data)
+        if key is not None:
+            answer_of.setdefault(key, arrival)
     latencies = []
-    for sent, key in zip(run["sent_ns"], run["keys"]):
+    for sent, key in zip(run["sent_ns"], wanted):
         arrival = answer_of.get(key)
         latencies.append(None if arrival is None else (arrival - sent) * 1e-3)
-    return latencies, [arrival for arrival, _ in commands]
+    unmatched = len(answer_of.keys() - set(wanted))
+    return latencies, [arrival for arrival, _ in commands], unmatched
 
 
 def histogram(values: list[float], edges: tuple[float, ...], total: int, *, unit: str) -> str:
@@ -114,7 +155,7 @@ def histogram(values: list[float], edges: tuple[float, ...], total: int, *, unit
 
 
 def report(name: str, run: dict, latencies: list[float | None], arrivals: list[int],
-           period_s: float, cpu: float) -> float:
+           unmatched: int, period_s: float, cpu: float) -> float:
     period_us = period_s * 1e6
     sent = len(latencies)
     answered = [v for v in latencies if v is not None]
@@ -124,7 +165,8 @@ def report(name: str, run: dict, latencies: list[float | None], arrivals: list[i
     print(f"\n{name}: {sent} joint states sent in {run['cycles']} slots "
           f"({run['skipped']} slots skipped by the source), child cpu {cpu * 100:.1f} % of a core")
     print(f"  answered within one period ({period_us:g} us): {within} = {fraction * 100:.3f} %; "
-          f"answered later: {len(answered) - within}; never answered (dropped): {lost}")
+          f"answered later: {len(answered) - within}; never answered (dropped): {lost}; "
+          f"commands matching no joint state: {unmatched}")
     if answered:
         print(f"  answer latency us: median {statistics.median(answered):.1f}  p99 "
               f"{np.percentile(answered, 99):.1f}  p99.9 {np.percentile(answered, 99.9):.1f}  "
@@ -152,6 +194,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="executor the controller spins with (main: its own main())")
     parser.add_argument("--trigger", choices=("joint_state", "timer"), default="joint_state")
     parser.add_argument("--no-relay", action="store_true", help="skip the relay run")
+    parser.add_argument("--watch-state", action="store_true",
+                        help="add a run with a ~/state subscriber (matching through it)")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 180 + pid %% 20)")
     args = parser.parse_args(argv)
@@ -169,32 +213,36 @@ def main(argv: list[str] | None = None) -> None:
           f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} at the start")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
-    probe = Probe(ctx, watch_state=True)
     params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": args.trigger,
               "rate_hz": repr(args.rate_hz)}
-    runs = [("controller", controller_command(args.executor, params), True)]
+    controller = controller_command(args.executor, params)
+    runs = [("controller", controller, "replica")]
+    if args.watch_state:
+        runs.append(("controller + ~/state subscriber", controller, "state"))
     if not args.no_relay:
-        runs.append(("relay", relay_command(), False))
+        runs.append(("relay", relay_command(), "echo"))
     fractions = {}
     try:
-        for name, command, by_state in runs:
+        for name, command, how in runs:
+            # A fresh probe per run: q0 again, and a ~/state subscriber only when asked.
+            probe = Probe(ctx, watch_state=how == "state")
             proc = start_child(command, domain_id, log_path)
             try:
                 probe.wait_ready(proc)
                 probe.spin_until(time.monotonic() + 0.5)
                 cpu0, t0 = cpu_seconds(proc.pid), time.monotonic()
-                if by_state:
-                    run = stream(probe, args.seconds, period_s, key=lambda q, stamp: stamp)
-                else:
-                    run = stream(probe, args.seconds, period_s, key=lambda q, stamp: q)
+                run = stream(probe, args.seconds, period_s)
                 cpu = (cpu_seconds(proc.pid) - cpu0) / (time.monotonic() - t0)
             finally:
                 stop_child(proc)
                 probe.commands = probe.states = None
-            latencies, arrivals = match(run, by_state=by_state)
-            fractions[name] = report(name, run, latencies, arrivals, period_s, cpu)
+            try:
+                latencies, arrivals, unmatched = match(run, how, probe=probe,
+                                                       rate_hz=args.rate_hz)
+            finally:
+                probe.destroy()
+            fractions[name] = report(name, run, latencies, arrivals, unmatched, period_s, cpu)
     finally:
-        probe.destroy()
         rclpy.try_shutdown(context=ctx)
         ctx.destroy()
     print(f"\nload average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
