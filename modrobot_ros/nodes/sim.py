@@ -28,13 +28,30 @@ periods of loop delay through DDS and the executors.
 
 ``~/command`` (``modrobot_msgs/SimCommand``) unplugs and plugs modules at
 runtime, corrupts and repairs blobs and resets the arm.
+
+Behind CAN (``bus: can``) the modules are CAN firmware instead
+(:class:`~modrobot_ros.can_firmware.CanModuleSet` on ``can_interface``,
+``can_channel``, ``can_bitrate``), as a real CAN arm: the node neither
+announces on topics nor publishes ``joint_states`` nor subscribes to effort
+commands. The bus master (``modrobot_can_bridge``) drives it: each SYNC
+steps the arm by 1/``rate_hz`` with the effort commands the modules received
+since the previous SYNC (zero for a module without a command for
+``command_timeout_ms``), and the modules answer with the measured joint state.
+``~/true_joint_states`` carries the noise-free state of each SYNC, stamped
+with the time the first SYNC arrived plus k/``rate_hz`` for the k-th: the
+bridge's lockstep stamps up to the constant latency of that first SYNC
+(:attr:`SimNode.sync_epoch_ns`). ``lockstep`` does not apply (the bridge is
+the master). SYNC frames are handled in the module set's thread; a lock keeps
+``~/command``'s changes of the arm out of a step.
 """
 
 from __future__ import annotations
 
+import threading
 import time
 
 import numpy as np
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
@@ -44,6 +61,7 @@ from std_msgs.msg import Empty, Float64MultiArray
 from modrobot_msgs.msg import ModuleAnnouncement
 from modrobot_msgs.srv import SimCommand
 from modrobot_ros.bus.topics import ANNOUNCE_QOS, ANNOUNCE_TOPIC, REQUEST_QOS, REQUEST_TOPIC
+from modrobot_ros.can_firmware import CanModuleSet
 from modrobot_ros.errors import ModRobotError
 from modrobot_ros.nodes.common import declare, run_node
 from modrobot_ros.yaml_paths import default_assembly_path
@@ -82,12 +100,23 @@ class SimNode(Node):
                                 "cycle, waiting for it up to lockstep_timeout_ms")
         lockstep_timeout_ms = declare(self, "lockstep_timeout_ms", 20.0,
                                       "longest wait for the controller's answer in lockstep, ms")
+        bus = declare(self, "bus", "topics",
+                      "topics: announce and run on ROS topics; can: CAN module firmware, "
+                      "stepped by the bus master's SYNC frames")
+        can_interface = declare(self, "can_interface", "socketcan",
+                                "bus can: python-can interface (virtual only within one process)")
+        can_channel = declare(self, "can_channel", "can0", "bus can: python-can channel")
+        can_bitrate = declare(self, "can_bitrate", 1_000_000, "bus can: bit rate, bit/s")
         # Validate once, failing at start-up with the parameter's name.
         for name, value in (("rate_hz", rate_hz), ("substep_us", substep_us),
                             ("command_timeout_ms", timeout_ms), ("heartbeat_period_s", heartbeat),
-                            ("lockstep_timeout_ms", lockstep_timeout_ms)):
+                            ("lockstep_timeout_ms", lockstep_timeout_ms),
+                            ("can_bitrate", can_bitrate)):
             if not value > 0:
                 raise ValueError(f"parameter {name} (={value}) must be > 0")
+        if bus not in ("topics", "can"):
+            raise ValueError(f"parameter bus (={bus!r}) must be topics or can")
+        self.bus = bus
         self.sim = SimBus.from_file(assembly, substep=substep_us * 1e-6, sigma_q=sigma_q,
                                     sigma_dq=sigma_dq, sigma_u=sigma_u, seed=seed)
         self.dt = 1.0 / rate_hz
@@ -101,28 +130,94 @@ class SimNode(Node):
         self._lockstep_timeout = lockstep_timeout_ms * 1e-3
         self._start_ns = self.get_clock().now().nanoseconds
         self._steps = 0
-        p = prefix.rstrip("/") + "/" if prefix else ""
-        self._announce_pub = self.create_publisher(ModuleAnnouncement, p + ANNOUNCE_TOPIC,
-                                                   ANNOUNCE_QOS)
-        self.create_subscription(Empty, p + REQUEST_TOPIC, self._on_request, REQUEST_QOS)
-        self._state_pub = self.create_publisher(JointState, "joint_states", STATE_QOS)
         self._true_pub = self.create_publisher(JointState, "~/true_joint_states", STATE_QOS)
-        self.create_subscription(Float64MultiArray, "effort_controller/commands",
-                                 self._on_command, COMMAND_QOS)
         self.create_service(SimCommand, "~/command", self._on_sim_command)
-        self.create_timer(self.dt, self._on_cycle)
-        self.create_timer(heartbeat, self._announce)
+        self.modules: CanModuleSet | None = None
+        if self.bus == "can":
+            self._start_can(can_interface, can_channel, can_bitrate, heartbeat)
+            mode = f"behind CAN ({can_interface} {can_channel}), one step per SYNC"
+        else:
+            p = prefix.rstrip("/") + "/" if prefix else ""
+            self._announce_pub = self.create_publisher(ModuleAnnouncement, p + ANNOUNCE_TOPIC,
+                                                       ANNOUNCE_QOS)
+            self.create_subscription(Empty, p + REQUEST_TOPIC, self._on_request, REQUEST_QOS)
+            self._state_pub = self.create_publisher(JointState, "joint_states", STATE_QOS)
+            self.create_subscription(Float64MultiArray, "effort_controller/commands",
+                                     self._on_command, COMMAND_QOS)
+            self.create_timer(self.dt, self._on_cycle)
+            self.create_timer(heartbeat, self._announce)
+            mode = 'lockstep' if self.lockstep else 'free-running'
         self.get_logger().info(
             f"simulating {self.sim.describe()} from {assembly} at {rate_hz:g} Hz "
             f"(sub-step {substep_us:g} µs, noise σq={sigma_q:g} σdq={sigma_dq:g} σu={sigma_u:g}, "
-            f"{'lockstep' if self.lockstep else 'free-running'})")
+            f"{mode})")
         self._announce()
+
+    # --- behind CAN ----------------------------------------------------------
+    def _start_can(self, interface: str, channel: str, bitrate: int, heartbeat: float) -> None:
+        # The module set's thread steps the arm on SYNC (_on_sync) while the
+        # executor may run ~/command: this lock keeps the arm whole. Lock order:
+        # the set's own lock, then this one; ~/command takes this one alone and
+        # calls modules.sync() only after releasing it.
+        self._arm_lock = threading.Lock()
+        self._sample: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None
+        #: ROS time of the first SYNC, ns (None before it): true states are stamped
+        #: sync_epoch_ns + k / rate_hz.
+        self.sync_epoch_ns: int | None = None
+        self._syncs = 0
+        try:
+            self.modules = CanModuleSet(self.sim, interface=interface, channel=channel,
+                                        bitrate=bitrate, heartbeat_period=heartbeat,
+                                        on_sync=self._on_sync, state=self._sampled)
+        except ModRobotError:
+            self.destroy_node()
+            raise
+
+    def _on_sync(self, _cycle: int) -> None:
+        """One SYNC (in the module set's thread): step, sample, publish the true state."""
+        now_ns = self.get_clock().now().nanoseconds
+        with self._arm_lock:
+            if self.sync_epoch_ns is None:
+                self.sync_epoch_ns = now_ns
+            stamp = Time(nanoseconds=self.sync_epoch_ns + int(round(self._syncs * self.dt * 1e9)))
+            self._syncs += 1
+            tau = self.modules.efforts(timeout=self.command_timeout)
+            if tau.shape != (self.sim.nq,):
+                # The modules changed and the set has not followed yet: its next
+                # frame does (sync), until then no module holds a command.
+                tau = np.zeros(self.sim.nq)
+            try:
+                self.sim.arm.step(tau, self.dt)
+            except ModRobotError as err:
+                self.get_logger().error(f"simulation step failed, resetting the arm: {err}")
+                self.sim.arm.reset()
+            self._steps += 1
+            q, dq = self.sim.arm.measure()
+            effort = self.sim.arm.tau_applied.copy()
+            self._sample = (q, dq, effort)
+            true_q, true_dq = self.sim.arm.q.tolist(), self.sim.arm.dq.tolist()
+            names = self.sim.joint_names
+        msg = JointState(header=_header(stamp.to_msg()), name=names, position=true_q,
+                         velocity=true_dq, effort=effort.tolist())
+        try:
+            self._true_pub.publish(msg)
+        except _rclpy.RCLError:
+            # Ctrl-C shuts the context down before destroy_node() stops this thread.
+            if self.context.ok():
+                raise
+
+    def _sampled(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """What the modules answer a SYNC with: the state sampled by _on_sync."""
+        assert self._sample is not None  # the set calls on_sync first
+        return self._sample
 
     # --- the modules -------------------------------------------------------
     def _on_request(self, _msg: Empty) -> None:
         self._announce()
 
     def _announce(self) -> None:
+        if self.modules is not None:
+            return  # behind CAN the firmware answers (INFO, heartbeats)
         stamp = self.get_clock().now().to_msg()
         for ann in self.sim.announcements():
             self._announce_pub.publish(ModuleAnnouncement(
@@ -185,6 +280,16 @@ class SimNode(Node):
 
     # --- runtime changes ---------------------------------------------------
     def _on_sim_command(self, request: SimCommand.Request, response: SimCommand.Response):
+        if self.modules is None:
+            return self._sim_command(request, response)
+        with self._arm_lock:
+            response = self._sim_command(request, response)
+        if response.success:
+            # Boot new or power-cycled firmware, send changed connector states now.
+            self.modules.sync()
+        return response
+
+    def _sim_command(self, request: SimCommand.Request, response: SimCommand.Response):
         try:
             if request.command == SimCommand.Request.UNPLUG_TAIL:
                 response.message = self.sim.unplug_tail()
@@ -209,6 +314,11 @@ class SimNode(Node):
             response.message = str(err)
             self.get_logger().error(f"sim command refused: {err}")
         return response
+
+    def destroy_node(self) -> None:
+        if getattr(self, "modules", None) is not None:
+            self.modules.shutdown()
+        super().destroy_node()
 
 
 def _header(stamp):
