@@ -16,6 +16,7 @@ CONSOLE_SCRIPTS = [
     'modrobot_model = modrobot_ros.nodes.model:main',
     'modrobot_controller = modrobot_ros.nodes.controller:main',
     'modrobot_can_scan = modrobot_ros.cli.can_scan:main',
+    'modrobot_can_bridge = modrobot_ros.nodes.can_bridge:main',
 ]
 
 
