@@ -1,0 +1,127 @@
+"""modrobot_can_sim_stack: a simulated arm behind CAN, its discovery and the bridge, one process.
+
+python-can's ``virtual`` interface connects buses of one process only, so the
+CAN side of a simulation runs here as three nodes on one executor, sharing one
+virtual channel:
+
+* ``modrobot_sim`` with ``bus: can`` (the modules' firmware and the arm),
+* ``modrobot_discovery`` with ``bus: can`` (enumeration, ``modrobot/chain``),
+* ``modrobot_can_bridge`` (SYNC master: ``joint_states`` and
+  ``effort_controller/commands``).
+
+``modrobot_model`` and ``modrobot_controller`` run as usual, in their own
+processes over DDS. With hardware (or a socketcan ``vcan`` device, which does
+cross processes) run the three nodes as separate processes on the same
+``can_channel`` instead (``docs/can_protocol.md``, "Running over CAN").
+
+Usage::
+
+    modrobot_can_sim_stack [--ros-args -p modrobot_sim:assembly:=FILE \\
+                            -p modrobot_can_bridge:rate_hz:=500.0 ...]
+
+Parameters go to each node by its name (``-p NODE:NAME:=VALUE`` or a params
+file with one section per node). The stack sets ``bus: can``,
+``can_interface: virtual`` and ``can_channel`` on all three (the channel is
+``modrobot-can-<pid>`` unless ``--channel`` is given), and gives the sim the
+bridge's ``rate_hz``, since the simulated arm advances 1/``rate_hz`` per SYNC.
+
+Executor: one :class:`~rclpy.executors.SingleThreadedExecutor`, because no
+callback of the three nodes blocks (the discovery node polls its bus without
+waiting; the bridge's commands only send frames). So no two callbacks ever
+overlap. Besides the executor, python-can threads run in the process: the
+module set's (it steps the arm on each SYNC), the discovery backend's
+(enumeration) and the bridge's (SYNC, feedback, ``joint_states``); they share
+state with the callbacks only under their own locks.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+import sys
+from typing import Sequence
+
+import rclpy
+from rclpy.context import Context
+from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.node import Node
+from rclpy.parameter import Parameter
+
+from modrobot_ros.errors import ModRobotError
+from modrobot_ros.nodes.can_bridge import CanBridgeNode
+from modrobot_ros.nodes.discovery import DiscoveryNode
+from modrobot_ros.nodes.sim import SimNode
+
+PROG = "modrobot_can_sim_stack"
+
+
+def create_stack(*, channel: str, context: Context | None = None,
+                 overrides: dict[str, dict[str, object]] | None = None) -> list[Node]:
+    """Create the bridge, the simulated arm and its discovery on one virtual CAN channel.
+
+    :param channel: the python-can ``virtual`` channel the three share.
+    :param context: rclpy context of the nodes (default: the global one).
+    :param overrides: per node name (``modrobot_sim``, ``modrobot_discovery``,
+        ``modrobot_can_bridge``) parameter values; they win over the command
+        line, and the stack's own settings win over them.
+    :return: the nodes, bridge first (it listens before the first enumeration,
+        so it sees the RESET and INFO frames that confirm the chain at once).
+    :raises ModRobotError: or ValueError, naming the parameter, if a node cannot start.
+    """
+    overrides = overrides or {}
+
+    def params(name: str, forced: dict[str, object]) -> list[Parameter]:
+        values = dict(overrides.get(name, {}))
+        values.update(forced)
+        return [Parameter(k, value=v) for k, v in values.items()]
+
+    can = {"can_interface": "virtual", "can_channel": channel}
+    nodes: list[Node] = []
+    try:
+        bridge = CanBridgeNode(context=context,
+                               parameter_overrides=params("modrobot_can_bridge", can))
+        nodes.append(bridge)
+        nodes.append(SimNode(context=context, parameter_overrides=params(
+            "modrobot_sim", {**can, "bus": "can", "rate_hz": float(bridge.config.rate_hz)})))
+        nodes.append(DiscoveryNode(context=context, parameter_overrides=params(
+            "modrobot_discovery", {**can, "bus": "can"})))
+    except BaseException:
+        for node in reversed(nodes):
+            node.destroy_node()
+        raise
+    return nodes
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = sys.argv if argv is None else [PROG, *argv]
+    ros_args = rclpy.utilities.remove_ros_args(args)
+    parser = argparse.ArgumentParser(prog=PROG, description=__doc__.split("\n")[0])
+    parser.add_argument("--channel", default=None,
+                        help="virtual CAN channel name (default modrobot-can-<pid>)")
+    options = parser.parse_args(ros_args[1:])
+    channel = options.channel or f"modrobot-can-{os.getpid()}"
+    rclpy.init(args=args)
+    nodes: list[Node] = []
+    failed = False
+    executor = SingleThreadedExecutor()
+    try:
+        nodes = create_stack(channel=channel)
+        for node in nodes:
+            executor.add_node(node)
+        executor.spin()
+    except (KeyboardInterrupt, ExternalShutdownException):
+        pass
+    except (ModRobotError, ValueError) as err:
+        # A bad parameter or file at start-up: one clear line, not a traceback.
+        rclpy.logging.get_logger(PROG).fatal(f"cannot start: {err}")
+        failed = True
+    finally:
+        executor.shutdown()
+        for node in reversed(nodes):
+            node.destroy_node()
+        rclpy.try_shutdown()
+    return 2 if failed else 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
