@@ -77,13 +77,16 @@ def default_domain_id(bench: str) -> int:
 
 # --- child processes -----------------------------------------------------------------
 
-def controller_command(executor: str, params: dict[str, str]) -> list[str]:
+def controller_command(executor: str, params: dict[str, str], *,
+                       without_state: bool = False) -> list[str]:
     """The command line of a controller child process."""
     ros_args = ["--ros-args"] + [a for k, v in params.items() for a in ("-p", f"{k}:={v}")]
-    if executor == "main":
+    if executor == "main" and not without_state:
         return [sys.executable, "-m", "modrobot_ros.nodes.controller", *ros_args]
+    if executor == "main":
+        executor = "events"  # what main() spins with
     return [sys.executable, str(Path(__file__).resolve()), "--role", "controller",
-            "--executor", executor, *ros_args]
+            "--executor", executor, *(["--without-state"] if without_state else []), *ros_args]
 
 
 def relay_command(executor: str = "single") -> list[str]:
@@ -170,8 +173,13 @@ def run_relay(executor_name: str) -> None:
         rclpy.try_shutdown()
 
 
-def run_controller(executor_name: str, ros_args: list[str]) -> None:
-    """ControllerNode spun with a chosen executor (``main`` is the node's own main())."""
+def run_controller(executor_name: str, ros_args: list[str], *, without_state: bool = False
+                   ) -> None:
+    """ControllerNode spun with a chosen executor (``main`` is the node's own main()).
+
+    :param without_state: an experiment, not a configuration of the node: its
+        ``~/state`` publishing replaced by nothing, to measure what it costs.
+    """
     import rclpy
     from rclpy.executors import (ExternalShutdownException, MultiThreadedExecutor,
                                  SingleThreadedExecutor)
@@ -180,6 +188,8 @@ def run_controller(executor_name: str, ros_args: list[str]) -> None:
 
     executors = {"single": SingleThreadedExecutor, "multi": MultiThreadedExecutor,
                  "events": SteppedEventsExecutor}
+    if without_state:
+        ControllerNode._publish_state = lambda self, out, joint_state: None
     rclpy.init(args=["bench", *ros_args])
     node = ControllerNode()
     try:
@@ -359,6 +369,8 @@ def main(argv: list[str] | None = None) -> None:
                         help="executor of the relay (single: rclpy.spin()'s default)")
     parser.add_argument("--probe-executor", choices=("single", "events"), default="single",
                         help="executor this process waits for the answers with")
+    parser.add_argument("--without-state", action="store_true",
+                        help="experiment: the controller without its ~/state publishing")
     parser.add_argument("--rounds", type=int, default=3,
                         help="rounds; each runs the controller and the relay once, in ABBA order")
     parser.add_argument("--samples", type=int, default=3000, help="measured answers per run")
@@ -373,7 +385,7 @@ def main(argv: list[str] | None = None) -> None:
         return
     if args.role == "controller":
         run_controller(args.executor, ros_args[ros_args.index("--ros-args"):]
-                       if "--ros-args" in ros_args else [])
+                       if "--ros-args" in ros_args else [], without_state=args.without_state)
         return
 
     import rclpy
@@ -386,10 +398,12 @@ def main(argv: list[str] | None = None) -> None:
     # is often computed from the previous joint state. bench/sustained_1khz.py
     # matches commands to joint states and measures both triggers.
     params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": "joint_state"}
-    candidates = {"controller": controller_command(args.executor, params),
+    candidates = {"controller": controller_command(args.executor, params,
+                                                   without_state=args.without_state),
                   "relay": relay_command(args.relay_executor)}
     print(f"loop latency: {args.rounds} rounds x {args.samples} answers (+{args.warmup} warm-up), "
-          f"ping-pong every {args.period_ms:g} ms, controller executor '{args.executor}', "
+          f"ping-pong every {args.period_ms:g} ms, controller executor '{args.executor}'"
+          f"{' without ~/state' if args.without_state else ''}, "
           f"relay executor '{args.relay_executor}', probe executor "
           f"'{args.probe_executor}', ROS domain {domain_id}; child logs: {log_path}")
     print(f"machine: {os.cpu_count()} cores, load average "

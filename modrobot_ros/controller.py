@@ -598,10 +598,11 @@ class ControllerCore:
         The expressions of :func:`modrobot_ros.control.computed_torque` and
         :func:`~modrobot_ros.control.pd_gravity` (Sec. III-C), with
         ``error = q_r - q`` and ``derror = dq_r - dq``, evaluated in the same
-        order, so the efforts are the same to the last bit. They call Pinocchio
-        directly: through :class:`RobotModel` each call would check the shape
-        and finiteness of every argument again, which costs more than the law
-        itself (``bench/control_step.py``: 4 of its 5 µs).
+        order, so the efforts are the same to the last bit (``bench/control_step.py``
+        checks it). They call Pinocchio directly: through :class:`RobotModel`
+        each call would check the shape and finiteness of every argument again,
+        three ``np.all(np.isfinite())`` of about 1.8 µs each ("finiteness
+        check" there), more than the whole bare law costs (about 3.5 µs).
 
         :return: a new array, the unclipped effort in the model's joint order.
         """
