@@ -254,7 +254,8 @@ def main(argv: list[str] | None = None) -> None:
     for group, label, cost in operations():
         print(f"  {group:<28} {label:<34} {cost:6.3f}")
     worst = max(med["step"] / med["bare"] for _, _, med in rows)
-    print(f"\nworst step/bare ratio {worst:.2f} (target <= 1.5: {'met' if worst <= 1.5 else 'NOT met'})")
+    verdict = "met" if worst <= 1.5 else "NOT met"
+    print(f"\nworst step/bare ratio {worst:.2f} (target <= 1.5: {verdict})")
     print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
 
 

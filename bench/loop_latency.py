@@ -448,7 +448,8 @@ def main(argv: list[str] | None = None) -> None:
     ratio = statistics.median(results["controller"]) / statistics.median(results["relay"])
     round_ratios = [c / b for c, b in zip(per_round["controller"], per_round["relay"])]
     print(f"  per-round ratios controller/relay: {', '.join(f'{v:.2f}' for v in round_ratios)}")
-    print(f"  p99 ratio {percentile(results['controller'], 99) / percentile(results['relay'], 99):.2f}"
+    p99_ratio = percentile(results["controller"], 99) / percentile(results["relay"], 99)
+    print(f"  p99 ratio {p99_ratio:.2f}"
           f"; target: median ratio <= 1.2: {'met' if ratio <= 1.2 else 'NOT met'}")
     print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
     print(f"ratio_median={ratio:.3f}")

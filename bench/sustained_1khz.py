@@ -203,7 +203,8 @@ def main(argv: list[str] | None = None) -> None:
     import rclpy
     from rclpy.context import Context
 
-    domain_id = args.domain_id if args.domain_id is not None else default_domain_id("sustained_1khz")
+    domain_id = (args.domain_id if args.domain_id is not None
+                 else default_domain_id("sustained_1khz"))
     period_s = 1.0 / args.rate_hz
     log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"sustained_{os.getpid()}.log"
     print(f"sustained: {args.seconds:g} s at {args.rate_hz:g} Hz, controller executor "
