@@ -172,10 +172,10 @@ class ControllerNode(Node):
         # while states are missing or stale: each joint state restarts it with
         # the period state_timeout_ms, so it fires only when states stop, and
         # from then on it runs at rate_hz again. A watchdog ticking at 1 kHz
-        # beside 1 kHz joint states costs a quarter of the controller's CPU time
-        # (docs/PERFORMANCE.md, "Control loop (issue 5)"). (Restarted and
-        # re-timed, never cancelled: rclpy raises on a timer cancelled between
-        # being ready and being called.)
+        # beside 1 kHz joint states costs a sixth to a fifth of the controller's
+        # CPU time (docs/PERFORMANCE.md, "Control loop (issue 5)"). The timer is
+        # restarted and re-timed, never cancelled: rclpy raises on a timer
+        # cancelled between being ready and being called.
         self._timer = self.create_timer(self.config.dt, self._on_timer)
         self._timer_period_ns = self._timer.timer_period_ns
         self._rate_period_ns = self._timer_period_ns
