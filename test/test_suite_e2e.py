@@ -135,21 +135,47 @@ def call(executor, client, request, timeout: float = 10.0):
     return future.result()
 
 
-def track_section_iv(suite, probe, executor) -> tuple[np.ndarray, np.ndarray]:
-    """Send the Section IV goal and record 2 s; returns (reference_time, error norm)."""
-    wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
+#: A motion interrupted by the controller's safe state (stale joint states on an
+#: overloaded 2-core machine) is repeated; a controller that never completes
+#: one still fails the test.
+MAX_ATTEMPTS = 3
+
+
+class Interrupted(Exception):
+    """The controller left TRACKING before the recording was complete."""
+
+
+def wait_tracking(executor, probe: Probe, predicate, timeout: float, what: str, suite) -> None:
+    """Like :func:`wait`, but raise :class:`Interrupted` if the controller stops tracking."""
+    deadline = time.monotonic() + timeout
+    while time.monotonic() < deadline:
+        if predicate():
+            return
+        executor.spin_once(timeout_sec=0.02)
+        suite.check_alive()
+        if probe.state.state != ControllerState.TRACKING:
+            raise Interrupted(probe.state.message)
+    assert predicate(), f"timed out after {timeout} s waiting for {what}"
+
+
+def _record_once(suite, probe, executor) -> tuple[np.ndarray, np.ndarray]:
     # Home to q = 0 first (the arm hung under zero torque before the controller took it).
     result = call(executor, probe.move_to, MoveTo.Request(positions=[0.0] * 5, duration=0.5))
     assert result.success, result.message
     wait(executor, lambda: probe.state.state == ControllerState.TRACKING
-         and 1.0 <= probe.state.reference_time, 30.0, "homing", suite)
+         and probe.state.reference_time < 0.4, 10.0, "homing to start", suite)
+    wait_tracking(executor, probe, lambda: 1.0 <= probe.state.reference_time, 30.0, "homing",
+                  suite)
     probe.states.clear()
     result = call(executor, probe.move_to, MoveTo.Request(positions=Q_FINAL, duration=1.0))
     assert result.success, result.message
+    wait(executor, lambda: probe.state.state == ControllerState.TRACKING
+         and probe.state.reference_time < 0.4, 10.0, "the motion to start", suite)
     # States of the homing reference may still be in flight: the new one restarts at 0.
-    wait(executor, lambda: any(s.state == ControllerState.TRACKING and s.reference_time >= 2.0
-                               and abs(np.array(s.q_ref)[0] - Q_FINAL[0]) < 1e-12
-                               for s in probe.states), 60.0, "2 s of tracking", suite)
+    wait_tracking(executor, probe, lambda: any(
+        s.state == ControllerState.TRACKING and s.reference_time >= 2.0
+        and abs(np.array(s.q_ref)[0] - Q_FINAL[0]) < 1e-12 for s in probe.states), 60.0,
+        "2 s of tracking", suite)
     start = next(i for i, s in enumerate(probe.states) if s.reference_time < 0.5)
     probe.states[:] = probe.states[start:]
     # The executor serves one callback at a time: let the true states catch up.
@@ -165,9 +191,24 @@ def track_section_iv(suite, probe, executor) -> tuple[np.ndarray, np.ndarray]:
     return t, e
 
 
+def track_section_iv(suite, probe, executor) -> tuple[np.ndarray, np.ndarray]:
+    """Home, send the Section IV goal and record 2 s; returns (reference_time, error norm)."""
+    wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
+    reasons = []
+    for _ in range(MAX_ATTEMPTS):
+        try:
+            return _record_once(suite, probe, executor)
+        except Interrupted as why:
+            reasons.append(str(why))
+            wait(executor, lambda: holding(probe, 5), 30.0, "the controller to hold again", suite)
+    raise AssertionError(f"the motion was interrupted {MAX_ATTEMPTS} times: {reasons}")
+
+
 def test_discovered_model_equals_direct_synthesis(suite_factory) -> None:
     suite, probe, executor = suite_factory()
-    wait(executor, lambda: bool(probe.models), 60.0, "a model", suite)
+    # Both latched topics; either may reach the probe first.
+    wait(executor, lambda: bool(probe.models) and bool(probe.chains), 60.0, "a chain and a model",
+         suite)
     chain, model = probe.chains[-1], probe.models[-1]
     assert chain.source == "topics" and model.configuration_id == chain.configuration_id
     expected = load_assembly(PAPER)
@@ -237,7 +278,8 @@ def test_unplug_tail_while_holding(suite_factory) -> None:
 
 def test_corrupt_blob_gives_diagnostic_and_recovers(suite_factory) -> None:
     suite, probe, executor = suite_factory()
-    wait(executor, lambda: bool(probe.models), 60.0, "a model", suite)
+    wait(executor, lambda: bool(probe.models) and bool(probe.chains), 60.0, "a chain and a model",
+         suite)
     uid = probe.chains[-1].modules[2].uid
     chains_before = len(probe.chains)
     result = call(executor, probe.sim_command,
