@@ -273,26 +273,35 @@ def test_a_cycle_with_a_module_missing_is_not_handed_out(channel: str) -> None:
 def test_commands_of_the_wrong_size_or_not_finite_are_dropped(channel: str) -> None:
     listener = Listener(channel)
     try:
-        with CanModuleSet(ASSEMBLY, channel=channel) as modules, \
-                RuntimeMaster(interface="virtual", channel=channel) as master:
+        with CanModuleSet(ASSEMBLY, channel=channel) as modules:
             chain = runtime_chain(enumerate_chain(interface="virtual", channel=channel))
-            master.set_chain(chain)
-            wait_for(lambda: master.verified, 5.0, "the chain confirmed")
-            with pytest.raises(ValidationError, match="3 values for a chain of 5 joints"):
-                master.command([0.5] * 3)
-            with pytest.raises(ValidationError, match="non-finite"):
-                master.command([math.nan, 0.5, 0.5, 0.5, 0.5])
-            assert master.command([0.5] * 5) is True
-            wait_for(lambda: np.allclose(modules.efforts(), 0.5, atol=0.01), 5.0,
-                     "the modules to hold 0.5")
-            # The only EFFORT frames on the bus are those of the valid command (2 groups).
-            efforts = [(i, d) for i, d in list(listener.frames)
-                       if cp.ID_EFFORT_BASE <= i < cp.ID_FEEDBACK_BASE]
-            assert efforts == cp.encode_efforts(dict(zip(chain.nodes, [0.5] * 5)),
-                                                dict(zip(chain.nodes, chain.scales)))
-            assert master.snapshot().rejected_commands == 2
+            # Started after the enumeration (a bridge started late): the modules'
+            # heartbeats confirm the chain.
+            with RuntimeMaster(interface="virtual", channel=channel) as master:
+                master.set_chain(chain)
+                assert master.command([0.5] * 5) is False  # not confirmed yet
+                wait_for(lambda: master.verified, 5.0, "the heartbeats to confirm the chain")
+                check_dropped(master, modules, listener, chain)
     finally:
         listener.close()
+
+
+def check_dropped(master: RuntimeMaster, modules: CanModuleSet, listener: Listener,
+                  chain: RuntimeChain) -> None:
+    """Wrong sizes and non-finite values raise and send nothing; a valid command arrives."""
+    with pytest.raises(ValidationError, match="3 values for a chain of 5 joints"):
+        master.command([0.5] * 3)
+    with pytest.raises(ValidationError, match="non-finite"):
+        master.command([math.nan, 0.5, 0.5, 0.5, 0.5])
+    assert master.command([0.5] * 5) is True
+    wait_for(lambda: np.allclose(modules.efforts(), 0.5, atol=0.01), 5.0,
+             "the modules to hold 0.5")
+    # The only EFFORT frames on the bus are those of the valid command (2 groups).
+    efforts = [(i, d) for i, d in list(listener.frames)
+               if cp.ID_EFFORT_BASE <= i < cp.ID_FEEDBACK_BASE]
+    assert efforts == cp.encode_efforts(dict(zip(chain.nodes, [0.5] * 5)),
+                                        dict(zip(chain.nodes, chain.scales)))
+    assert master.snapshot().rejected_commands == 2
 
 
 def test_after_a_reset_nothing_flows_until_the_chain_is_confirmed(channel: str) -> None:
