@@ -44,7 +44,8 @@ def _find(results: Sequence[dict], law: str, noise: bool, ros: bool) -> dict | N
 def comparison_notes(results: Sequence[dict]) -> list[str]:
     """Plain statements of where the measured numbers agree with the paper and where not."""
     notes = ["The paper's PD+g gains (Kp = 250, Kd = 30) are unstable in a 1 kHz sampled loop on "
-             "these light modules (Kd·dt/M ≈ 30 ≫ 2), so the ROS PD+g run uses a smaller Kd "
+             "these light modules (Kd·dt/M is 12 and 22 on the two lightest joints, where "
+             "about 2 is stable), so the ROS PD+g run uses a smaller Kd "
              "chosen by the stability check; the paper's figures correspond to a "
              "continuous-time controller, approximated here by the 20 kHz library runs."]
     for ros in (True, False):
