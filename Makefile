@@ -34,7 +34,7 @@ test: setup
 	exit "$$rc"
 
 bench: setup
-	@$(IN_ENV) shopt -s nullglob; benches=(bench/*.py); \
+	@$(IN_ENV) shopt -s nullglob; benches=(bench/[!_]*.py); \
 	if [ "$${#benches[@]}" -eq 0 ]; then echo "make bench: no bench/*.py to run"; exit 0; fi; \
 	for b in "$${benches[@]}"; do echo "== $$b"; python "$$b"; done
 

@@ -17,7 +17,6 @@ from __future__ import annotations
 
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -28,19 +27,11 @@ from modrobot_ros import codec, newton_euler  # noqa: E402
 from modrobot_ros.model import RobotModel  # noqa: E402
 from modrobot_ros.model_service import build_served_model  # noqa: E402
 from modrobot_ros.synthesis import synthesize  # noqa: E402
+from _timing import median_time  # noqa: E402
 from random_modules import random_chain, random_state  # noqa: E402
 
 SIZES = (1, 7, 25, 100)
 REPEATS = 30
-
-
-def median_time(fn, repeats: int) -> float:
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t0)
-    return statistics.median(samples)
 
 
 def main() -> None:

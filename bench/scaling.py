@@ -28,7 +28,6 @@ import argparse
 import os
 import statistics
 import sys
-import time
 from pathlib import Path
 
 import numpy as np
@@ -45,18 +44,10 @@ from modrobot_ros import codec  # noqa: E402
 from modrobot_ros.model import RobotModel  # noqa: E402
 from modrobot_ros.model_service import build_served_model  # noqa: E402
 from modrobot_ros.synthesis import synthesize  # noqa: E402
+from _timing import median_time  # noqa: E402
 
 SIZES = (1, 2, 5, 7, 10, 20, 30, 40, 50)
 SEED = 2026
-
-
-def median_time(fn, repeats: int) -> float:
-    samples = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        samples.append(time.perf_counter() - t0)
-    return statistics.median(samples)
 
 
 def main(argv: list[str] | None = None) -> None:
