@@ -2,10 +2,12 @@
 
 An :class:`Assembly` is a description, not a model: it only says which module
 is bolted to which. Each module ``i`` has a parent index ``parents[i]``
-(``-1`` for the base, the first module's input connector) and, for the future
-multi-connector modules of the thesis, a parent connector. Only serial chains
-(``parents[i] == i - 1``) are synthesised for now; see
-:func:`modrobot_ros.synthesis.synthesize`.
+(``-1`` for the base, the first module's input connector) and the output
+connector ``parent_connectors[i]`` of that parent its input is plugged into
+(always 0 on a single-output parent). Modules are in bus order: every parent
+comes before its children, so the modules form a rooted tree with module 0 on
+the base; a serial chain is the tree with ``parents[i] == i - 1`` (see
+``docs/trees.md``).
 
 Frames: ``base`` is ``world2base``, the pose of the first module's input frame
 in the world frame. ``gravity`` is the gravitational acceleration in the world
@@ -39,12 +41,15 @@ class Assembly:
     :ivar modules: the records, base first.
     :ivar parents: for each module the index of its parent module, ``-1`` for
         the module mounted on the base. Must satisfy ``parents[i] < i``.
+    :ivar parent_connectors: for each module the output connector of its parent
+        it hangs on (0 for the base module). At most one module per connector.
     :ivar world2base: 4×4 pose of the first module's input frame in the world.
     :ivar gravity: gravity vector in the world frame, m/s², shape (3,).
     """
 
     modules: tuple[ModuleRecord, ...]
     parents: tuple[int, ...] = ()
+    parent_connectors: tuple[int, ...] = ()
     world2base: np.ndarray = field(default_factory=lambda: np.eye(4))
     gravity: np.ndarray = field(default_factory=lambda: np.array(DEFAULT_GRAVITY))
 
@@ -69,6 +74,30 @@ class Assembly:
         if parents.count(-1) != 1:
             raise AssemblyError(f"exactly one module must sit on the base, got {parents.count(-1)}")
         object.__setattr__(self, "parents", parents)
+        connectors = tuple(int(c) for c in self.parent_connectors) if self.parent_connectors \
+            else (0,) * len(modules)
+        if len(connectors) != len(modules):
+            raise AssemblyError(
+                f"parent_connectors has {len(connectors)} entries for {len(modules)} modules")
+        taken: dict[tuple[int, int], int] = {}
+        for i, (p, c) in enumerate(zip(parents, connectors)):
+            if p < 0:
+                if c != 0:
+                    raise AssemblyError(
+                        f"module {i} ({modules[i].uid_hex}) sits on the base, so its parent "
+                        f"connector must be 0, got {c}")
+                continue
+            n_out = modules[p].n_outputs
+            if not 0 <= c < n_out:
+                raise AssemblyError(
+                    f"module {i} ({modules[i].uid_hex}) hangs on output connector {c} of module "
+                    f"{p} ({modules[p].uid_hex}), which has connectors 0..{n_out - 1}")
+            if (p, c) in taken:
+                raise AssemblyError(
+                    f"modules {taken[(p, c)]} and {i} both hang on output connector {c} of "
+                    f"module {p} ({modules[p].uid_hex}); a connector takes one module")
+            taken[(p, c)] = i
+        object.__setattr__(self, "parent_connectors", connectors)
         seen: dict[int, int] = {}
         for i, m in enumerate(modules):
             if m.uid in seen:
@@ -90,8 +119,20 @@ class Assembly:
 
     @property
     def is_chain(self) -> bool:
-        """True if every module hangs on the one before it."""
-        return all(p == i - 1 for i, p in enumerate(self.parents))
+        """True if every module hangs on output connector 0 of the one before it."""
+        return all(p == i - 1 and c == 0
+                   for i, (p, c) in enumerate(zip(self.parents, self.parent_connectors)))
+
+    def children(self, index: int) -> list[tuple[int, int]]:
+        """``(connector, child)`` pairs of module ``index``, by connector."""
+        return sorted((c, i) for i, (p, c) in enumerate(zip(self.parents, self.parent_connectors))
+                      if p == index)
+
+    @property
+    def leaves(self) -> tuple[int, ...]:
+        """Indices of the modules nothing hangs on, in bus order (one flange each)."""
+        has_child = set(self.parents)
+        return tuple(i for i in range(len(self.modules)) if i not in has_child)
 
     def __len__(self) -> int:
         return len(self.modules)
@@ -100,15 +141,29 @@ class Assembly:
         if not isinstance(other, Assembly):
             return NotImplemented
         return (self.modules == other.modules and self.parents == other.parents
+                and self.parent_connectors == other.parent_connectors
                 and bool(np.array_equal(self.world2base, other.world2base))
                 and bool(np.array_equal(self.gravity, other.gravity)))
 
     __hash__ = None  # type: ignore[assignment]
 
     @classmethod
+    def tree(cls, modules: Sequence[ModuleRecord], parents: Sequence[int],
+             parent_connectors: Sequence[int] | None = None, *,
+             world2base: np.ndarray | None = None,
+             gravity: Sequence[float] = DEFAULT_GRAVITY) -> "Assembly":
+        """A tree: ``modules`` in bus order, each hanging on ``parents[i]``'s connector
+        ``parent_connectors[i]`` (all 0 when omitted)."""
+        return cls(modules=tuple(modules), parents=tuple(parents),
+                   parent_connectors=tuple(parent_connectors) if parent_connectors is not None
+                   else (0,) * len(modules),
+                   world2base=np.eye(4) if world2base is None else world2base,
+                   gravity=np.asarray(gravity, dtype=np.float64))
+
+    @classmethod
     def chain(cls, modules: Sequence[ModuleRecord], *, world2base: np.ndarray | None = None,
               gravity: Sequence[float] = DEFAULT_GRAVITY) -> "Assembly":
         """A serial chain of ``modules``, base first."""
         return cls(modules=tuple(modules), parents=tuple(range(-1, len(modules) - 1)),
-                   world2base=np.eye(4) if world2base is None else world2base,
+                   parent_connectors=(0,) * len(modules), world2base=np.eye(4) if world2base is None else world2base,
                    gravity=np.asarray(gravity, dtype=np.float64))

@@ -77,15 +77,7 @@ def load_library(path: str | os.PathLike[str]) -> dict[str, Mapping[str, Any]]:
     data = _read_yaml(path, "module library")
     if not isinstance(data, Mapping) or not isinstance(data.get("modules"), Mapping):
         raise AssemblyError(f"module library {str(path)!r} must contain a 'modules:' mapping")
-    library: dict[str, Mapping[str, Any]] = {}
-    for name, entry in data["modules"].items():
-        name = str(name)
-        try:
-            ModuleRecord.from_yaml_dict(0, name, entry)
-        except ValidationError as err:
-            raise ValidationError(f"{path}: module type {name!r}: {err}") from err
-        library[name] = entry
-    return library
+    return _library_from_mapping(data, repr(str(path)))
 
 
 def make_record(library: Mapping[str, Mapping[str, Any]], type_name: str, uid: int) -> ModuleRecord:
@@ -119,49 +111,157 @@ def parse_base(base: Any) -> np.ndarray:
     return t
 
 
+def _library_from_mapping(data: Mapping[str, Any], where: str) -> dict[str, Mapping[str, Any]]:
+    if not isinstance(data.get("modules"), Mapping):
+        raise AssemblyError(f"module library {where} must contain a 'modules:' mapping")
+    library: dict[str, Mapping[str, Any]] = {}
+    for name, entry in data["modules"].items():
+        name = str(name)
+        try:
+            ModuleRecord.from_yaml_dict(0, name, entry)
+        except ValidationError as err:
+            raise ValidationError(f"{where}: module type {name!r}: {err}") from err
+        library[name] = entry
+    return library
+
+
+def _entry_type_uid(entry: Any, index: int, where: str, keys: set[str]) -> tuple[str, int]:
+    if isinstance(entry, str):
+        return entry, derived_uid(entry, index)
+    if isinstance(entry, Mapping) and "type" in entry and set(entry) <= keys:
+        type_name = str(entry["type"])
+        uid = entry.get("uid", derived_uid(type_name, index))
+        if isinstance(uid, bool) or not isinstance(uid, int):
+            raise AssemblyError(f"{where} uid (={uid!r}) must be an integer")
+        return type_name, uid
+    allowed = ", ".join(sorted(keys))
+    raise AssemblyError(f"{where} (={entry!r}) must be a type name or a mapping with keys "
+                        f"{allowed} (type required)")
+
+
+_TREE_KEYS = {"type", "uid", "name", "parent", "connector"}
+
+
 def load_assembly(path: str | os.PathLike[str]) -> Assembly:
     """Read an assembly file and its library into an :class:`Assembly`.
+
+    A serial arm is given as ``chain: [b, a, ...]``; a tree as ``modules:``, a
+    list in bus order (parents before children) whose entries are
+    ``{type, uid?, name?, parent?, connector?}``: ``parent`` names an earlier
+    entry (by ``name``, or by 0-based index), ``connector`` is the parent's
+    output connector (default 0). An entry without ``parent`` hangs on the
+    entry before it (the first one on the base). ``library`` is a path
+    (relative to the assembly file) or an inline ``{modules: {...}}`` mapping.
 
     :param path: the assembly YAML file.
     :raises AssemblyError: on a missing file, unknown module type, bad entry or bad base/gravity.
     :raises ValidationError: if a module's parameters are invalid.
     """
     path = Path(path)
+    where = f"assembly file {str(path)!r}"
     data = _read_yaml(path, "assembly")
     if not isinstance(data, Mapping):
-        raise AssemblyError(f"assembly file {str(path)!r} must be a mapping")
-    unknown = set(data) - {"library", "chain", "base", "gravity"}
+        raise AssemblyError(f"{where} must be a mapping")
+    unknown = set(data) - {"library", "chain", "modules", "base", "gravity"}
     if unknown:
         raise AssemblyError(
-            f"assembly file {str(path)!r}: unknown key(s) {sorted(unknown)}; allowed: library, "
-            f"chain, base, gravity")
+            f"{where}: unknown key(s) {sorted(unknown)}; allowed: library, chain, modules, base, "
+            f"gravity")
     if "library" not in data:
-        raise AssemblyError(f"assembly file {str(path)!r} has no 'library:' entry")
-    library = load_library(path.parent / str(data["library"]))
-    chain = data.get("chain")
-    if not isinstance(chain, list) or not chain:
-        raise AssemblyError(f"assembly file {str(path)!r}: 'chain:' must be a non-empty list")
-    records = []
-    for index, entry in enumerate(chain):
-        if isinstance(entry, str):
-            type_name, uid = entry, derived_uid(entry, index)
-        elif isinstance(entry, Mapping) and "type" in entry and set(entry) <= {"type", "uid"}:
-            type_name = str(entry["type"])
-            uid = entry.get("uid", derived_uid(type_name, index))
-            if isinstance(uid, bool) or not isinstance(uid, int):
-                raise AssemblyError(
-                    f"assembly file {str(path)!r}: chain[{index}] uid (={uid!r}) must be an integer")
-        else:
-            raise AssemblyError(
-                f"assembly file {str(path)!r}: chain[{index}] (={entry!r}) must be a type name or "
-                f"{{type: NAME, uid: INT}}")
+        raise AssemblyError(f"{where} has no 'library:' entry")
+    if isinstance(data["library"], Mapping):
+        library = _library_from_mapping(data["library"], f"{where} (inline library)")
+    else:
+        library = load_library(path.parent / str(data["library"]))
+    if ("chain" in data) == ("modules" in data):
+        raise AssemblyError(f"{where}: give exactly one of 'chain:' (a serial arm) or 'modules:' "
+                            f"(a tree)")
+    key = "chain" if "chain" in data else "modules"
+    entries = data[key]
+    if not isinstance(entries, list) or not entries:
+        raise AssemblyError(f"{where}: '{key}:' must be a non-empty list")
+    records, parents, connectors = [], [], []
+    names: dict[str, int] = {}
+    for index, entry in enumerate(entries):
+        at = f"{where}: {key}[{index}]"
+        keys = {"type", "uid"} if key == "chain" else _TREE_KEYS
+        type_name, uid = _entry_type_uid(entry, index, at, keys)
+        parent, connector = index - 1, 0
+        if isinstance(entry, Mapping) and key == "modules":
+            name = entry.get("name")
+            if name is not None:
+                name = str(name)
+                if name in names:
+                    raise AssemblyError(f"{at}: name {name!r} is already used by entry {names[name]}")
+                names[name] = index
+            if "parent" in entry:
+                parent = _parent_index(entry["parent"], names, index, at)
+            connector = entry.get("connector", 0)
+            if isinstance(connector, bool) or not isinstance(connector, int) or connector < 0:
+                raise AssemblyError(f"{at}: connector (={connector!r}) must be an integer >= 0")
         try:
             records.append(make_record(library, type_name, uid))
         except (AssemblyError, ValidationError) as err:
-            raise type(err)(f"assembly file {str(path)!r}: chain[{index}]: {err}") from err
+            raise type(err)(f"{at}: {err}") from err
+        parents.append(parent)
+        connectors.append(connector)
     gravity = data.get("gravity", list(DEFAULT_GRAVITY))
     try:
         gravity_arr = np.asarray(gravity, dtype=np.float64)
     except (TypeError, ValueError) as err:
         raise AssemblyError(f"gravity (={gravity!r}) must be three numbers") from err
-    return Assembly.chain(records, world2base=parse_base(data.get("base")), gravity=gravity_arr)
+    try:
+        return Assembly.tree(records, parents, connectors, world2base=parse_base(data.get("base")),
+                             gravity=gravity_arr)
+    except AssemblyError as err:
+        raise AssemblyError(f"{where}: {err}") from err
+
+
+def _parent_index(parent: Any, names: Mapping[str, int], index: int, at: str) -> int:
+    if parent is None or parent == "base":
+        return -1
+    if isinstance(parent, bool):
+        raise AssemblyError(f"{at}: parent (={parent!r}) must be a name or an index")
+    if isinstance(parent, int):
+        if not 0 <= parent < index:
+            raise AssemblyError(f"{at}: parent index {parent} must name an earlier entry "
+                                f"(0..{index - 1})")
+        return parent
+    if str(parent) not in names:
+        raise AssemblyError(f"{at}: parent {parent!r} is not the name of an earlier entry; "
+                            f"known: {sorted(names)}")
+    return names[str(parent)]
+
+
+def assembly_to_yaml(assembly: Assembly, type_names: Mapping[int, str] | None = None
+                     ) -> dict[str, Any]:
+    """An assembly-file mapping with an inline library that :func:`load_assembly` reads back.
+
+    Each module becomes its own library type (``<type_name>`` when all modules of
+    that type have equal parameters, else ``<type_name>_<index>``), so the file is
+    self-contained.
+
+    :param type_names: optional uid → library type name overrides.
+    """
+    from modrobot_ros.frames import matrix_to_rpy
+
+    types: dict[str, dict[str, Any]] = {}
+    entries = []
+    for i, m in enumerate(assembly.modules):
+        name = (type_names or {}).get(m.uid, m.type_name)
+        entry = m.to_yaml_dict()
+        if name in types and types[name] != entry:
+            name = f"{name}_{i}"
+        types[name] = entry
+        item: dict[str, Any] = {"name": f"m{i}", "type": name, "uid": m.uid}
+        if assembly.parents[i] >= 0:
+            item["parent"] = f"m{assembly.parents[i]}"
+            item["connector"] = assembly.parent_connectors[i]
+        else:
+            item["parent"] = "base"
+        entries.append(item)
+    base = np.asarray(assembly.world2base)
+    return {"library": {"modules": types}, "modules": entries,
+            "base": {"xyz": [float(x) for x in base[:3, 3]],
+                     "rpy": [float(x) for x in matrix_to_rpy(base[:3, :3])]},
+            "gravity": [float(x) for x in assembly.gravity]}

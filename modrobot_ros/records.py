@@ -40,6 +40,10 @@ _TYPE_NAME_CHARS = frozenset(string.ascii_letters + string.digits + "_-.")
 #: rounds each entry by ~6e-8 relative, so the tolerance must sit above that.
 INERTIA_RTOL = 1e-6
 
+#: Most output connectors one module may have (a cube has six faces, one of
+#: them the input; the blob stores the count in one byte).
+OUTPUTS_MAX = 8
+
 #: Order of the six independent inertia entries in YAML files and blobs.
 INERTIA_ORDER = ("ixx", "iyy", "izz", "ixy", "ixz", "iyz")
 
@@ -308,7 +312,18 @@ class ModuleRecord:
         digits, ``_``, ``-`` or ``.``.
     :ivar proximal: the proximal part, in the input frame.
     :ivar joint: the joint.
-    :ivar distal: the distal part, in the output frame.
+    :ivar distal: the distal part of output connector 0, in that connector's frame.
+    :ivar extra_outputs: the distal parts of output connectors 1, 2, ... of a
+        module with more than one output connector (Giusti & Althoff 2015,
+        Sec. III-A, last paragraph: one parameter set per realisable pair of
+        input and output connector), each in its own connector frame. Empty
+        for the usual single-output module.
+
+    Several outputs. Every distal part describes the geometry from the joint
+    point PJ to its connector, and its dynamics: the rigid body the joint moves
+    is the **union** of all distal parts (their masses add). A library that
+    knows the body only once puts its mass into one part and zero into the
+    others. See ``docs/trees.md``.
     """
 
     uid: int
@@ -316,6 +331,7 @@ class ModuleRecord:
     proximal: PartParams
     joint: JointParams
     distal: PartParams
+    extra_outputs: tuple[PartParams, ...] = ()
 
     def __post_init__(self) -> None:
         if isinstance(self.uid, bool) or not isinstance(self.uid, (int, np.integer)):
@@ -332,6 +348,30 @@ class ModuleRecord:
         for name, cls in (("proximal", PartParams), ("joint", JointParams), ("distal", PartParams)):
             if not isinstance(getattr(self, name), cls):
                 raise ValidationError(f"{where}: {name} must be a {cls.__name__}")
+        try:
+            extra = tuple(self.extra_outputs)
+        except TypeError as err:
+            raise ValidationError(
+                f"{where}: extra_outputs must be a sequence of PartParams") from err
+        for c, part in enumerate(extra, start=1):
+            if not isinstance(part, PartParams):
+                raise ValidationError(
+                    f"{where}: output connector {c} must be a PartParams, got "
+                    f"{type(part).__name__}")
+        if 1 + len(extra) > OUTPUTS_MAX:
+            raise ValidationError(
+                f"{where}: {1 + len(extra)} output connectors; at most {OUTPUTS_MAX}")
+        object.__setattr__(self, "extra_outputs", extra)
+
+    @property
+    def outputs(self) -> tuple[PartParams, ...]:
+        """The distal parts of all output connectors; ``outputs[c]`` is connector ``c``."""
+        return (self.distal,) + self.extra_outputs
+
+    @property
+    def n_outputs(self) -> int:
+        """Number of output connectors (1 for a serial module)."""
+        return 1 + len(self.extra_outputs)
 
     @property
     def uid_hex(self) -> str:
@@ -344,7 +384,9 @@ class ModuleRecord:
 
         :param uid: the module's unique id.
         :param type_name: the library key of the entry.
-        :param d: ``{joint_type, proximal: {...}, distal: {...}, joint: {...}}``.
+        :param d: ``{joint_type, proximal: {...}, distal: {...}, joint: {...}}``;
+            for a module with several output connectors ``distal`` is a list
+            of part mappings, connector 0 first.
         :raises ValidationError: naming the module id and the field.
         """
         where = f"module {uid:#018x} ({type_name})" if isinstance(uid, int) else f"module {uid!r}"
@@ -359,18 +401,29 @@ class ModuleRecord:
             raise ValidationError(f"{where}: joint_type is missing (revolute | prismatic)")
         try:
             proximal = _with_prefix("proximal", PartParams.from_yaml_dict, d.get("proximal", {}))
-            distal = _with_prefix("distal", PartParams.from_yaml_dict, d.get("distal", {}))
+            raw_distal = d.get("distal", {})
+            if isinstance(raw_distal, (list, tuple)):
+                if not raw_distal:
+                    raise ValidationError("distal: an empty list; give one part per output connector")
+                outputs = [_with_prefix(f"distal[{c}]", PartParams.from_yaml_dict, part)
+                           for c, part in enumerate(raw_distal)]
+            else:
+                outputs = [_with_prefix("distal", PartParams.from_yaml_dict, raw_distal)]
             joint = JointParams.from_yaml_dict(d["joint_type"], d.get("joint", {}) or {})
-            return cls(uid=uid, type_name=type_name, proximal=proximal, joint=joint, distal=distal)
+            return cls(uid=uid, type_name=type_name, proximal=proximal, joint=joint,
+                       distal=outputs[0], extra_outputs=tuple(outputs[1:]))
         except ValidationError as err:
             msg = str(err)
             raise ValidationError(msg if msg.startswith("module ") else f"{where}: {msg}") from err
 
     def to_yaml_dict(self) -> dict[str, Any]:
         """The library-entry form of this record (without uid and type name)."""
+        distal: Any = self.distal.to_yaml_dict()
+        if self.extra_outputs:
+            distal = [part.to_yaml_dict() for part in self.outputs]
         return {"joint_type": self.joint.joint_type.value,
                 "proximal": self.proximal.to_yaml_dict(),
-                "distal": self.distal.to_yaml_dict(),
+                "distal": distal,
                 "joint": self.joint.to_yaml_dict()}
 
 

@@ -560,7 +560,7 @@ gravity: [0, 9.81, 0]
                  "chain[1]: module type 'z' is not in the library", id="unknown-type"),
     pytest.param("library: {lib}\nchain: []\n", "'chain:' must be a non-empty list",
                  id="empty-chain"),
-    pytest.param("library: {lib}\n", "'chain:' must be a non-empty list", id="no-chain"),
+    pytest.param("library: {lib}\n", "give exactly one of 'chain:' (a serial arm) or 'modules:'", id="no-chain"),
     pytest.param("library: {lib}\nchain: b\n", "'chain:' must be a non-empty list",
                  id="chain-not-list"),
     pytest.param("library: {lib}\nchain: [b, 3]\n", "chain[1] (=3) must be a type name",

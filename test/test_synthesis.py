@@ -189,11 +189,10 @@ def test_urdf_has_flange_and_names() -> None:
     assert 'type="prismatic"' in text and text.count('type="revolute"') == 4
 
 
-def test_branching_assembly_is_refused_clearly() -> None:
+def test_two_modules_on_one_connector_are_refused_clearly() -> None:
     asm = load_assembly(PAPER)
-    tree = Assembly(modules=asm.modules, parents=(-1, 0, 0, 2, 3))
-    with pytest.raises(AssemblyError, match="serial chains"):
-        synthesize(tree)
+    with pytest.raises(AssemblyError, match="a connector takes one module"):
+        Assembly(modules=asm.modules, parents=(-1, 0, 0, 2, 3))
 
 
 @pytest.mark.parametrize("bad", [np.zeros(4), np.array([0, 0, np.nan, 0, 0]),
