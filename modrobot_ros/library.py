@@ -151,7 +151,8 @@ def load_assembly(path: str | os.PathLike[str]) -> Assembly:
     entry (by ``name``, or by 0-based index), ``connector`` is the parent's
     output connector (default 0). An entry without ``parent`` hangs on the
     entry before it (the first one on the base). ``library`` is a path
-    (relative to the assembly file) or an inline ``{modules: {...}}`` mapping.
+    (relative to the assembly file), a list of paths (merged; a type defined
+    twice is an error) or an inline ``{modules: {...}}`` mapping.
 
     :param path: the assembly YAML file.
     :raises AssemblyError: on a missing file, unknown module type, bad entry or bad base/gravity.
@@ -169,10 +170,7 @@ def load_assembly(path: str | os.PathLike[str]) -> Assembly:
             f"gravity")
     if "library" not in data:
         raise AssemblyError(f"{where} has no 'library:' entry")
-    if isinstance(data["library"], Mapping):
-        library = _library_from_mapping(data["library"], f"{where} (inline library)")
-    else:
-        library = load_library(path.parent / str(data["library"]))
+    library = _assembly_library(data["library"], path, where)
     if ("chain" in data) == ("modules" in data):
         raise AssemblyError(f"{where}: give exactly one of 'chain:' (a serial arm) or 'modules:' "
                             f"(a tree)")
@@ -215,6 +213,28 @@ def load_assembly(path: str | os.PathLike[str]) -> Assembly:
                              gravity=gravity_arr)
     except AssemblyError as err:
         raise AssemblyError(f"{where}: {err}") from err
+
+
+def _assembly_library(spec: Any, path: Path, where: str) -> dict[str, Mapping[str, Any]]:
+    """The library of an assembly file: a path, a list of paths, or an inline mapping."""
+    if isinstance(spec, Mapping):
+        return _library_from_mapping(spec, f"{where} (inline library)")
+    if isinstance(spec, str):
+        return load_library(path.parent / spec)
+    if not isinstance(spec, list) or not spec:
+        raise AssemblyError(f"{where}: 'library:' (={spec!r}) must be a path, a list of paths or "
+                            f"an inline {{modules: ...}} mapping")
+    merged: dict[str, Mapping[str, Any]] = {}
+    origin: dict[str, str] = {}
+    for item in spec:
+        if not isinstance(item, str):
+            raise AssemblyError(f"{where}: library entry {item!r} must be a path")
+        for name, entry in load_library(path.parent / item).items():
+            if name in merged:
+                raise AssemblyError(f"{where}: module type {name!r} is defined in both "
+                                    f"{origin[name]!r} and {item!r}")
+            merged[name], origin[name] = entry, item
+    return merged
 
 
 def _parent_index(parent: Any, names: Mapping[str, int], index: int, at: str) -> int:
