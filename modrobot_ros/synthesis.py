@@ -35,18 +35,30 @@ transform ``frame_{i-1}2frame_i``::
 where ``q_{i-1}`` is the variable of the joint of module ``i`` (1-based),
 i.e. joint index ``i - 1`` in 0-based code; link ``i`` is the rigid body moved
 by that joint.
+
+Trees (``docs/trees.md``). Every D-H frame is defined by the connection *into*
+it, so the rules above apply per connection: ``links[k]`` (module ``k``) starts
+at the frame of module ``parents[k]`` (its PJ frame ``parents[k] + 1``, or
+frame 0 for module 0), its body is the parent's distal part on the connector
+``k`` hangs on plus ``k``'s proximal part, and its γ uses the *parent's* φ and
+δ^j (not those of module ``k - 1`` in bus order). Then one end link per free
+output connector, in bus order of the module and then connector order, through
+a virtual end module as the last link of a chain; its body is that connector's
+distal part. A chain is the tree with ``parents[k] = k - 1``, and this reduces
+exactly to the numbering above (links 0..N-1 for the modules, link N the end).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Sequence
 
 import numpy as np
 
 from modrobot_ros.assembly import Assembly
-from modrobot_ros.errors import AssemblyError, ModelError
+from modrobot_ros.errors import ModelError
 from modrobot_ros.frames import inverse, rot_x, rot_z, trans_x, trans_z
 from modrobot_ros.records import JointParams, JointType, ModuleRecord, PartParams
 
@@ -57,6 +69,11 @@ from modrobot_ros.records import JointParams, JointType, ModuleRecord, PartParam
 AXIS_TOL = 1e-9
 
 FIXED = "fixed"
+
+#: Name of the flange of a robot with one leaf (every chain); see :func:`flange_name`.
+FLANGE = "flange"
+
+_FLOAT64 = np.dtype(np.float64)
 
 _ZERO_PART = PartParams()
 
@@ -100,7 +117,12 @@ class DHLink:
     ``"prismatic"``; ``joint`` is the 0-based index of the joint that moves
     this link (-1 for the fixed link); ``phi`` is φ_i of eq. (3), kept because
     the flange and the inertia transform need it; ``case`` is the axis case
-    ("overlap", "parallel" or "skew").
+    ("overlap", "parallel" or "skew"); ``parent_frame`` is the index of the D-H
+    frame the link starts from (row ``j`` always ends at frame ``j + 1``): the
+    previous frame in a chain, the parent module's PJ frame in a tree
+    (``docs/trees.md``). ``-1`` means "the frame before this row" and is
+    resolved by :class:`DHModel` (a serial table, e.g. rebuilt from a message
+    that carries no frame indices).
 
     Dynamics (Sec. III-B), in the D-H frame of this link: ``mass`` kg,
     ``com`` r_{D_i,C_i}^i m, ``inertia_com`` about the centre of mass and
@@ -121,6 +143,7 @@ class DHLink:
     com: np.ndarray
     inertia_com: np.ndarray
     inertia_origin: np.ndarray
+    parent_frame: int = -1
 
     def transform(self, q: float = 0.0) -> np.ndarray:
         """``frame_{i-1}2frame_i`` at joint value ``q`` (ignored for the fixed link)."""
@@ -146,18 +169,52 @@ class JointInfo:
 
 
 @dataclass(frozen=True, slots=True, eq=False)
-class DHModel:
-    """The synthesised description of a serial modular robot. Not for calculation:
-    :class:`modrobot_ros.model.RobotModel` and :mod:`modrobot_ros.newton_euler`
-    compute with it.
+class Flange:
+    """The flange of one leaf module: the output frame of its connector 0.
 
-    :ivar links: N+1 :class:`DHLink` rows; ``links[0]`` is link 1 (fixed to the base).
-    :ivar joints: N :class:`JointInfo`, in chain order.
+    :ivar name: ``flange`` for a single leaf, ``flange_<k+1>`` (k = the leaf's
+        module index, numbered like its joint) when the tree has several.
+    :ivar module: 0-based index of the leaf module.
+    :ivar frame: index of the end frame of the leaf's connector 0 in
+        :meth:`DHModel.frames`.
+    :ivar frame2flange: ``frame2flange`` = R_z(-φ) of that end link, which
+        returns from the D-H x axis to x_out.
+    """
+
+    name: str
+    module: int
+    frame: int
+    frame2flange: np.ndarray
+
+
+def flange_name(module: int, leaf_count: int) -> str:
+    """Name of the flange of leaf ``module`` (0-based) among ``leaf_count`` leaves."""
+    return FLANGE if leaf_count == 1 else f"{FLANGE}_{module + 1}"
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class DHModel:
+    """The synthesised description of a modular robot (a chain or a tree). Not for
+    calculation: :class:`modrobot_ros.model.RobotModel` and
+    :mod:`modrobot_ros.newton_euler` compute with it.
+
+    :ivar links: the :class:`DHLink` rows; ``links[k]`` (k < N) ends at the PJ
+        frame ``k + 1`` of module ``k`` (``links[0]`` is fixed to the base), then
+        one end link per free output connector (:attr:`end_connectors`); row
+        ``j`` always ends at frame ``j + 1`` and starts at ``links[j].parent_frame``.
+    :ivar joints: N :class:`JointInfo`, in bus order.
     :ivar world2base: pose of D-H frame 0 (the first module's input frame) in the world.
-    :ivar last2flange: ``frame_{N+1}2flange`` = R_z(-φ_{N+1}); the flange is the
-        output connector frame of the last module.
+    :ivar last2flange: ``frame2flange`` of the first flange, R_z(-φ) of its end
+        link; for a chain the flange is the output connector frame of the last
+        module (frame N+1), as always.
     :ivar gravity: gravity in the world frame, m/s².
     :ivar module_uids: uids of the modules, base first.
+    :ivar flanges: one :class:`Flange` per leaf module, in bus order; left empty
+        for a chain, it is filled with the single flange on frame N+1.
+    :ivar parents: parent module of each module (-1 for module 0); empty means a chain.
+    :ivar end_connectors: ``(module, connector)`` of each end link, in link order
+        (``links[N + e]`` belongs to ``end_connectors[e]``); empty means a chain,
+        whose single end link is ``(N-1, 0)``.
     """
 
     links: tuple[DHLink, ...]
@@ -166,6 +223,48 @@ class DHModel:
     last2flange: np.ndarray
     gravity: np.ndarray
     module_uids: tuple[int, ...]
+    flanges: tuple[Flange, ...] = ()
+    parents: tuple[int, ...] = ()
+    end_connectors: tuple[tuple[int, int], ...] = ()
+    # Derived in __post_init__: the links leaving each frame, and (N,) for check_q.
+    _child_links: tuple[tuple[int, ...], ...] = field(init=False, repr=False)
+    _q_shape: tuple[int] = field(init=False, repr=False)
+
+    def __post_init__(self) -> None:
+        n = len(self.joints)
+        links = tuple(self.links)
+        if len(links) < n + 1:
+            raise ModelError(f"a model of {n} joints needs at least {n + 1} D-H rows, "
+                             f"got {len(links)}")
+        if any(link.parent_frame < 0 for link in links):
+            # A serial table without frame indices: row j starts where row j-1 ends.
+            links = tuple(dataclasses.replace(link, parent_frame=j) if link.parent_frame < 0
+                          else link for j, link in enumerate(links))
+        for j, link in enumerate(links):
+            if not 0 <= link.parent_frame <= j:
+                raise ModelError(f"D-H row {j} starts at frame {link.parent_frame}; it must "
+                                 f"start at an earlier frame (0..{j})")
+            if not -1 <= link.joint < n:
+                raise ModelError(f"D-H row {j} is moved by joint {link.joint}; the model has "
+                                 f"joints 0..{n - 1}")
+        object.__setattr__(self, "links", links)
+        parents = tuple(self.parents) if self.parents else tuple(range(-1, n - 1))
+        if len(parents) != n:
+            raise ModelError(f"parents has {len(parents)} entries for {n} joints")
+        object.__setattr__(self, "parents", parents)
+        ends = tuple(self.end_connectors) if self.end_connectors else (
+            ((n - 1, 0),) if len(links) == n + 1 else ())
+        if len(ends) != len(links) - n:
+            raise ModelError(f"{len(links) - n} end links but {len(ends)} end connectors")
+        object.__setattr__(self, "end_connectors", ends)
+        if not self.flanges:
+            object.__setattr__(self, "flanges", (Flange(
+                name=FLANGE, module=n - 1, frame=len(links), frame2flange=self.last2flange),))
+        children: list[list[int]] = [[] for _ in range(len(links) + 1)]
+        for j, link in enumerate(links):
+            children[link.parent_frame].append(j)
+        object.__setattr__(self, "_child_links", tuple(tuple(c) for c in children))
+        object.__setattr__(self, "_q_shape", (n,))
 
     @property
     def nq(self) -> int:
@@ -177,14 +276,37 @@ class DHModel:
         return [j.name for j in self.joints]
 
     @property
+    def flange_names(self) -> list[str]:
+        """Names of the flanges, in bus order of the leaves (``["flange"]`` for a chain)."""
+        return [f.name for f in self.flanges]
+
+    @property
+    def is_chain(self) -> bool:
+        """True if every row starts at the frame the row before it ends at."""
+        return all(link.parent_frame == j for j, link in enumerate(self.links))
+
+    @property
     def friction(self) -> np.ndarray:
         """FJ of every joint, shape (N,)."""
         return np.array([j.friction for j in self.joints])
 
+    def child_links(self, frame: int) -> tuple[int, ...]:
+        """Indices of the rows that start at D-H ``frame``, in row order."""
+        return self._child_links[frame]
+
     def check_q(self, q: np.ndarray, name: str = "q") -> np.ndarray:
-        """``q`` as a float array of shape (N,), or a :class:`ModelError`."""
+        """``q`` as a float array of shape (N,), or a :class:`ModelError`.
+
+        Fast path (the controllers call this for every argument of every cycle):
+        a float64 array of the right shape whose squared norm is finite is
+        returned as it is. Anything else, including a finite vector whose
+        squared norm overflows, takes the full conversion and check.
+        """
+        if (type(q) is np.ndarray and q.dtype == _FLOAT64 and q.shape == self._q_shape
+                and math.isfinite(q.dot(q))):
+            return q
         arr = np.asarray(q, dtype=np.float64)
-        if arr.shape != (self.nq,):
+        if arr.shape != self._q_shape:
             raise ModelError(f"{name} has shape {arr.shape}, the model has {self.nq} joints")
         if not np.all(np.isfinite(arr)):
             raise ModelError(f"{name} (={arr.tolist()}) must be finite")
@@ -196,17 +318,28 @@ class DHModel:
                  "joint_type": l.joint_type} for l in self.links]
 
     def frames(self, q: np.ndarray) -> list[np.ndarray]:
-        """World poses ``world2frame_i`` of D-H frames 0..N+1 at ``q``."""
+        """World poses ``world2frame_i`` of all D-H frames at ``q``.
+
+        :return: ``len(links) + 1`` 4×4 poses: frame 0 (the base), the PJ frames
+            1..N of the modules, then the end frames N+1.. (a chain has one).
+        """
         q = self.check_q(q)
         out = [np.array(self.world2base)]
         for link in self.links:
             qi = q[link.joint] if link.joint >= 0 else 0.0
-            out.append(out[-1] @ link.transform(qi))
+            out.append(out[link.parent_frame] @ link.transform(qi))
         return out
 
+    def flange_poses(self, q: np.ndarray) -> list[np.ndarray]:
+        """``world2flange`` of every flange at ``q``, in the order of :attr:`flanges`."""
+        frames = self.frames(q)
+        return [frames[f.frame] @ f.frame2flange for f in self.flanges]
+
     def flange(self, q: np.ndarray) -> np.ndarray:
-        """``world2flange`` at ``q``: the output connector frame of the last module."""
-        return self.frames(q)[-1] @ self.last2flange
+        """``world2flange`` at ``q``: for a chain the output connector frame of the last
+        module; for a tree the flange of the first leaf (``flanges[0]``)."""
+        first = self.flanges[0]
+        return self.frames(q)[first.frame] @ first.frame2flange
 
 
 def _classify(f_prime: np.ndarray) -> tuple[str, float]:
@@ -267,49 +400,63 @@ def joint_name(index: int) -> str:
 
 
 def synthesize(assembly: Assembly) -> DHModel:
-    """Synthesise the extended D-H table and link dynamics of a serial assembly.
+    """Synthesise the extended D-H table and link dynamics of an assembly (chain or tree).
 
-    Cost: O(N), a few dozen 4×4 products per module.
+    Cost: O(N), a few dozen 4×4 products per module and per free connector.
 
-    :param assembly: the modules, base first, with base pose and gravity.
-    :return: the immutable model description.
-    :raises AssemblyError: if the assembly is not a serial chain (branching
-        assemblies are a later feature).
+    :param assembly: the modules in bus order, base first, with their parents,
+        parent connectors, base pose and gravity (already validated).
+    :return: the immutable model description; see ``docs/trees.md`` for the
+        numbering of links, frames and flanges.
     """
-    if not assembly.is_chain:
-        raise AssemblyError(
-            f"only serial chains can be synthesised for now; parents = {list(assembly.parents)}")
     modules: Sequence[ModuleRecord] = assembly.modules
+    parents = assembly.parents
+    connectors = assembly.parent_connectors
     count = len(modules)
-    links = []
-    phi_prev = 0.0
-    delta_j_prev = 0.0
-    for i in range(count + 1):
-        # Connection i+1 (1-based): virtual module 0 before the first module,
-        # virtual module N+1 after the last one.
-        distal = modules[i - 1].distal if i > 0 else _ZERO_PART
-        proximal = modules[i].proximal if i < count else _ZERO_PART
+    # Connections in link order: (parent module or -1, its connector, child module
+    # or -1 for the virtual end module). First one per module, then one per free
+    # output connector.
+    connections = [(parents[k], connectors[k], k) for k in range(count)]
+    taken = set(zip(parents, connectors))
+    ends = tuple((m, c) for m in range(count) for c in range(modules[m].n_outputs)
+                 if (m, c) not in taken)
+    connections += [(m, c, -1) for m, c in ends]
+    links: list[DHLink] = []
+    for parent, connector, child in connections:
+        # Virtual module 0 (no distal part, no joint, φ = 0) under module 0;
+        # a virtual end module (no proximal part) on every free connector.
+        distal = modules[parent].outputs[connector] if parent >= 0 else _ZERO_PART
+        proximal = modules[child].proximal if child >= 0 else _ZERO_PART
         in2joint = proximal_transform(proximal)
-        # F'_i, eq. (2): PJ_{i-1} (first distal auxiliary frame) → PJ_i
-        # (second proximal auxiliary frame). R_z(δdl) R_z(-δpl) = R_z(δdl - δpl).
+        # F'_i, eq. (2): PJ of the parent (first distal auxiliary frame) → PJ of
+        # the child (second proximal auxiliary frame).
         f_prime = distal_transform(distal) @ in2joint
         a, alpha, p, n, phi_prime, phi, case = _link_kinematics(f_prime)
-        gamma = phi_prime + delta_j_prev - phi_prev
-        if i == 0:
-            joint_type, joint = FIXED, -1
+        if parent >= 0:
+            # γ uses the φ of the link into the *parent* and the parent's δ^j:
+            # the D-H x axis of the parent's PJ frame and its joint's zero.
+            phi_prev, delta_j_prev = links[parent].phi, modules[parent].joint.delta
+            joint_type, joint = modules[parent].joint.joint_type.value, parent
         else:
-            joint_type, joint = modules[i - 1].joint.joint_type.value, i - 1
+            phi_prev, delta_j_prev = 0.0, 0.0
+            joint_type, joint = FIXED, -1
+        gamma = phi_prime + delta_j_prev - phi_prev
         m, com, inertia_com, inertia_origin = _link_dynamics(distal, proximal, in2joint @ rot_z(phi))
         links.append(DHLink(a=a, alpha=alpha, p=p, n=n, gamma=gamma, joint_type=joint_type,
                             joint=joint, phi=phi, case=case, mass=m, com=_frozen(com),
                             inertia_com=_frozen(inertia_com),
-                            inertia_origin=_frozen(inertia_origin)))
-        phi_prev = phi
-        delta_j_prev = modules[i].joint.delta if i < count else 0.0
+                            inertia_origin=_frozen(inertia_origin), parent_frame=parent + 1))
+    leaves = assembly.leaves
+    # A leaf has no child at all, so its connector 0 is free and has an end link.
+    flanges = tuple(Flange(name=flange_name(m, len(leaves)), module=m,
+                           frame=count + 1 + ends.index((m, 0)),
+                           frame2flange=_frozen(rot_z(-links[count + ends.index((m, 0))].phi)))
+                    for m in leaves)
     joints = tuple(_joint_info(k, m.uid, m.joint) for k, m in enumerate(modules))
     return DHModel(links=tuple(links), joints=joints, world2base=_frozen(assembly.world2base),
-                   last2flange=_frozen(rot_z(-links[-1].phi)), gravity=_frozen(assembly.gravity),
-                   module_uids=tuple(m.uid for m in modules))
+                   last2flange=flanges[0].frame2flange, gravity=_frozen(assembly.gravity),
+                   module_uids=tuple(m.uid for m in modules), flanges=flanges,
+                   parents=tuple(parents), end_connectors=ends)
 
 
 def _joint_info(index: int, uid: int, joint: JointParams) -> JointInfo:
