@@ -1,86 +1,173 @@
-"""Numerical inverse kinematics: damped least squares on the geometric Jacobian.
+"""Numerical inverse kinematics on the synthesised model, for one or several frames.
 
-Yang 1999 (thesis), §4.4, solves the inverse kinematics of a modular robot
-numerically from its automatically generated forward kinematics and
-Jacobian; see ``../shared/papers/thesis-spec.md``. This module does the same
-on a :class:`~modrobot_ros.model.RobotModel`, with the damped least-squares
-(Levenberg–Marquardt) step
+Yang 1999 (thesis), §4.4 (``../shared/papers/thesis-spec.md`` §6), solves the
+inverse kinematics of a modular robot numerically from its automatically
+generated forward kinematics and Jacobian, for one branch or for several
+branches of a tree at once. This module does the same on a
+:class:`~modrobot_ros.model.RobotModel`, with two methods.
 
-    dq = Jᵀ (J Jᵀ + λ² I)⁻¹ W e
+Targets. An :class:`IKTarget` names a Pinocchio frame of the model (default
+``flange``; on a tree the flanges are ``flange_<k>``, see ``docs/trees.md``;
+any operational frame such as ``dh_3`` works too) and what it should reach in
+the world frame: a position, an orientation or both. :func:`solve_ik` takes
+one target or a list of them: their rows are stacked into one system, so a
+joint shared by several branches takes one value (a "hybrid" problem of
+thesis §4.4, e.g. the pose of one flange and the orientation of another).
 
-where ``e`` stacks the position error (m) and the orientation error (the
-rotation vector of R_target R(q)ᵀ, rad, world axes) and ``W`` weights them.
-The thesis mixes mm and rad unweighted; here ``length_scale`` (m per rad)
-says how many metres one radian of orientation error is worth, so the
-residual is in metres throughout.
+``method="dls"`` (default): damped least squares (Levenberg–Marquardt)
 
-Targets may constrain the full pose, the position only or the orientation
-only. Joint limits are respected by projecting every iterate into them. A
-target that is not reached within the tolerance gives ``success = False``
-with the residual; :func:`solve_ik` never returns a silent best effort as a
-success.
+    dq = Jᵀ (J Jᵀ + λ² I)⁻¹ e
+
+where ``e`` stacks, per target, the position error (m) and the orientation
+error (the rotation vector of R_target R(q)ᵀ, rad, world axes) times
+``length_scale`` (m per rad: how many metres one radian of orientation error
+is worth), so the residual is in metres throughout. λ adapts; iterates are
+projected into the joint limits; a stalled attempt is restarted from random
+configurations within the limits (``restarts``, reproducible from
+``random_seed``). Converged when the residual is at most ``tolerance`` (m).
+
+``method="thesis"``: Yang's Newton–Raphson iteration (Fig. 4.4, eq.
+4.48–4.49) exactly, for reproducing the thesis's numbers::
+
+    repeat i = 1, 2, ...:
+        D = stacked residuals at q:  log(T(q)⁻¹ T_d)^∨        (full pose, (v, ω))
+                                     R(q)ᵀ (p_d − p(q))       (position only)
+                                     log(R(q)ᵀ R_d)^∨          (orientation only)
+        J = the matching rows of the body Jacobians (Pinocchio LOCAL, (v, ω))
+        dq = J⁺ D        (Moore–Penrose pseudo-inverse by SVD, no damping)
+        q = q + dq
+    until ‖dq‖₂ < eps        (``iterations`` counts that last step too)
+
+with no damping, no step limit, no restarts and no joint-limit projection.
+Lengths are measured in units of ``length_scale`` metres: the thesis works in
+mm, which is ``length_scale = 1e-3``; that divides the linear rows of D and J
+by ``length_scale`` and measures prismatic joint steps in the same unit, so
+``‖dq‖₂`` mixes rad and mm as in the thesis. Use it like this (Example 4.4,
+Table 4.1)::
+
+    from modrobot_ros.ik import IKOptions, IKTarget, solve_ik
+    result = solve_ik(robot, IKTarget.from_pose(world2flange_d), seed=q0,
+                      options=IKOptions.thesis(eps=0.003))
+    result.iterations   # 6, 14, 5, 5, 3, 3 for the six initial guesses of Table 4.1
+    result.success      # step criterion met and residual <= tolerance (1e-5 m)
+    result.q            # not wrapped: case 2 ends some turns away, as the thesis found
+
+A thesis-mode result is a success only if the step criterion was met within
+``max_iterations`` **and** the residual at the final q is at most
+``tolerance`` (a stationary point of an unreachable target also has a small
+step). Joint limits are not enforced: :attr:`IKResult.within_limits` says
+whether the solution respects them.
+
+Every failure gives ``success = False``, the best q found, the residuals and
+a message saying why; :func:`solve_ik` never returns a silent best effort as
+a success.
 """
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field, replace
+from typing import Sequence
 
 import numpy as np
 import pinocchio as pin
 
 from modrobot_ros.errors import ModelError
-from modrobot_ros.model import RobotModel
-
+from modrobot_ros.model import FLANGE_FRAME, RobotModel
+from modrobot_ros.records import JointType
 
 #: An attempt whose cost fell by less than 0.1 % over this many iterations has stalled.
 STALL_WINDOW = 10
+#: The solver methods (see the module docstring).
+METHODS = ("dls", "thesis")
+#: What a target can constrain (:meth:`IKTarget.from_pose`).
+CONSTRAINTS = ("pose", "position", "orientation")
+#: A target rotation matrix may be off orthonormal by this much (float32 round trips
+#: and 6-digit printed matrices stay well inside).
+ROTATION_TOL = 1e-6
 
 
 @dataclass(frozen=True)
 class IKTarget:
-    """What the flange should reach (world frame).
+    """What one frame of the model should reach (world frame).
 
-    :ivar position: flange origin, m, shape (3,), or None to leave it free.
-    :ivar orientation: flange rotation matrix (3, 3), or None to leave it free.
+    :ivar position: frame origin, m, shape (3,), or None to leave it free.
+    :ivar orientation: frame rotation matrix (3, 3), or None to leave it free.
+    :ivar frame: name of a Pinocchio frame of the model: ``flange`` (a chain),
+        ``flange_<k>`` (the leaves of a tree), ``dh_<i>``, ...
     """
 
     position: np.ndarray | None = None
     orientation: np.ndarray | None = None
+    frame: str = FLANGE_FRAME
 
     def __post_init__(self) -> None:
+        if not isinstance(self.frame, str) or not self.frame:
+            raise ModelError(f"IK target frame (={self.frame!r}) must be a frame name")
         if self.position is None and self.orientation is None:
-            raise ModelError("an IK target needs a position, an orientation or both")
+            raise ModelError(f"the IK target of frame {self.frame!r} needs a position, an "
+                             f"orientation or both")
         if self.position is not None:
-            p = np.asarray(self.position, dtype=np.float64)
+            p = np.array(self.position, dtype=np.float64)
             if p.shape != (3,) or not np.all(np.isfinite(p)):
-                raise ModelError(f"target position (={self.position!r}) must be 3 finite numbers")
+                raise ModelError(f"target position of frame {self.frame!r} "
+                                 f"(={self.position!r}) must be 3 finite numbers")
+            p.setflags(write=False)
             object.__setattr__(self, "position", p)
         if self.orientation is not None:
-            r = np.asarray(self.orientation, dtype=np.float64)
+            r = np.array(self.orientation, dtype=np.float64)
             if (r.shape != (3, 3) or not np.all(np.isfinite(r))
-                    or np.max(np.abs(r.T @ r - np.eye(3))) > 1e-6 or np.linalg.det(r) < 0):
-                raise ModelError("target orientation must be a 3x3 rotation matrix")
+                    or np.max(np.abs(r.T @ r - np.eye(3))) > ROTATION_TOL
+                    or np.linalg.det(r) < 0):
+                raise ModelError(f"target orientation of frame {self.frame!r} must be a 3x3 "
+                                 f"rotation matrix (orthonormal within {ROTATION_TOL:g}, "
+                                 f"det +1), got {np.asarray(self.orientation).tolist()!r}")
+            r.setflags(write=False)
             object.__setattr__(self, "orientation", r)
 
     @classmethod
-    def from_pose(cls, world2flange: np.ndarray) -> "IKTarget":
-        """A full-pose target from a 4×4 transform."""
-        t = np.asarray(world2flange, dtype=np.float64)
-        return cls(position=t[:3, 3], orientation=t[:3, :3])
+    def from_pose(cls, world2frame: np.ndarray, *, frame: str = FLANGE_FRAME,
+                  constrain: str = "pose") -> "IKTarget":
+        """A target from a 4×4 transform.
+
+        :param world2frame: the pose to reach, 4×4, m.
+        :param frame: the frame that should reach it.
+        :param constrain: ``pose`` (both), ``position`` or ``orientation``.
+        :raises ModelError: on a malformed transform or an unknown ``constrain``.
+        """
+        t = np.asarray(world2frame, dtype=np.float64)
+        if t.shape != (4, 4):
+            raise ModelError(f"the pose of IK target {frame!r} must be 4x4, got shape {t.shape}")
+        if constrain not in CONSTRAINTS:
+            raise ModelError(f"IK target {frame!r}: constrain (={constrain!r}) must be one of "
+                             f"{CONSTRAINTS}")
+        return cls(position=None if constrain == "orientation" else t[:3, 3],
+                   orientation=None if constrain == "position" else t[:3, :3], frame=frame)
+
+    @property
+    def constrain(self) -> str:
+        """``pose``, ``position`` or ``orientation``: what this target fixes."""
+        if self.position is None:
+            return "orientation"
+        return "position" if self.orientation is None else "pose"
 
 
 @dataclass(frozen=True)
 class IKOptions:
     """Solver settings.
 
+    :ivar method: ``dls`` (damped least squares, limits, restarts) or ``thesis``
+        (Yang §4.4 exactly; build it with :meth:`thesis`).
     :ivar tolerance: residual to reach, m (orientation counted via length_scale).
     :ivar max_iterations: iteration cap per attempt.
-    :ivar length_scale: metres per radian of orientation error (weighting).
-    :ivar damping: initial λ, m; adapted Levenberg–Marquardt style.
-    :ivar respect_limits: project iterates into the joint position limits.
-    :ivar restarts: extra attempts from random configurations within the limits
-        when the first (from the seed) fails.
-    :ivar random_seed: seed of those restarts (reproducible results).
+    :ivar length_scale: metres per radian of orientation error (weighting); in
+        thesis mode also the length unit of the residual and of prismatic steps.
+    :ivar damping: dls: initial λ, m, adapted Levenberg–Marquardt style; thesis: 0.
+    :ivar respect_limits: dls: project iterates into the joint position limits.
+    :ivar restarts: dls: extra attempts from random configurations within the
+        limits when the first (from the seed) fails.
+    :ivar random_seed: seed of the default start and of the restarts.
+    :ivar step_tolerance: thesis: ε, stop when ‖dq‖₂ < ε (rad, and length_scale
+        units for prismatic joints); unused by dls.
     """
 
     tolerance: float = 1e-6
@@ -90,14 +177,56 @@ class IKOptions:
     respect_limits: bool = True
     restarts: int = 20
     random_seed: int = 0
+    method: str = "dls"
+    step_tolerance: float = 0.0
 
     def __post_init__(self) -> None:
-        for name in ("tolerance", "length_scale", "damping"):
+        if self.method not in METHODS:
+            raise ModelError(f"IK option method (={self.method!r}) must be one of {METHODS}")
+        for name in ("tolerance", "length_scale"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ModelError(f"IK option {name} (={value}) must be finite and > 0")
-        if self.max_iterations < 1 or self.restarts < 0:
-            raise ModelError("IK options: max_iterations must be >= 1 and restarts >= 0")
+        if isinstance(self.max_iterations, bool) or int(self.max_iterations) != \
+                self.max_iterations or self.max_iterations < 1:
+            raise ModelError(f"IK option max_iterations (={self.max_iterations}) must be an "
+                             f"integer >= 1")
+        if isinstance(self.restarts, bool) or int(self.restarts) != self.restarts \
+                or self.restarts < 0:
+            raise ModelError(f"IK option restarts (={self.restarts}) must be an integer >= 0")
+        if self.method == "dls":
+            if not (np.isfinite(self.damping) and self.damping > 0):
+                raise ModelError(f"IK option damping (={self.damping}) must be finite and > 0 "
+                                 f"for method 'dls'")
+        else:
+            if not (np.isfinite(self.step_tolerance) and self.step_tolerance > 0):
+                raise ModelError(f"IK option step_tolerance (={self.step_tolerance}) must be "
+                                 f"finite and > 0 for method 'thesis' (the thesis's eps)")
+            if self.damping != 0 or self.respect_limits or self.restarts != 0:
+                raise ModelError(
+                    "method 'thesis' is Yang's algorithm exactly: damping 0, respect_limits "
+                    "False, restarts 0 (got damping="
+                    f"{self.damping}, respect_limits={self.respect_limits}, "
+                    f"restarts={self.restarts}); use IKOptions.thesis(eps)")
+
+    @classmethod
+    def thesis(cls, eps: float = 0.003, *, length_scale: float = 1e-3,
+               max_iterations: int = 100, tolerance: float = 1e-5) -> "IKOptions":
+        """Yang 1999 §4.4 exactly: undamped SVD pseudo-inverse Newton on body residuals.
+
+        :param eps: stop when ‖dq‖₂ < eps; thesis-cases.md C4.4: any eps in
+            [0.0021, 0.004] reproduces Table 4.1 (6/14/5/5/3/3 iterations).
+        :param length_scale: the length unit, m: 1e-3 = the thesis's mm.
+        :param max_iterations: cap; reaching it is a failure.
+        :param tolerance: residual (m, orientation via length_scale) the final q
+            must reach to count as a success. The last step is below eps, so the
+            iterate before it was up to about eps × the arm's length away; the
+            quadratic convergence of Newton's method leaves far less after it
+            (at most 2.4e-7 m in the six cases of Table 4.1 with eps = 0.003).
+        """
+        return cls(method="thesis", step_tolerance=eps, length_scale=length_scale,
+                   max_iterations=max_iterations, tolerance=tolerance, damping=0.0,
+                   respect_limits=False, restarts=0)
 
 
 @dataclass(frozen=True)
@@ -105,11 +234,17 @@ class IKResult:
     """The outcome of :func:`solve_ik`.
 
     :ivar q: the solution (or the best iterate when ``success`` is False).
-    :ivar success: the residual is within the tolerance.
-    :ivar residual: weighted error norm at ``q``, m.
-    :ivar position_error: m. :ivar orientation_error: rad.
+    :ivar success: converged (and, in thesis mode, the step criterion was met).
+    :ivar residual: error norm at ``q``, m: sqrt(Σ ‖e_p‖² + (length_scale ‖e_o‖)²)
+        over all targets.
+    :ivar position_error: largest position error of the targets, m (0 if none
+        constrains a position).
+    :ivar orientation_error: largest orientation error (rotation angle), rad.
     :ivar iterations: iterations used in total, over all attempts.
     :ivar message: why it failed, or "converged".
+    :ivar position_errors: per target, m; NaN where the target leaves the position free.
+    :ivar orientation_errors: per target, rad; NaN where it leaves the orientation free.
+    :ivar within_limits: ``q`` is within the joint position limits.
     """
 
     q: np.ndarray
@@ -119,97 +254,227 @@ class IKResult:
     orientation_error: float
     iterations: int
     message: str
+    position_errors: tuple[float, ...] = field(default=())
+    orientation_errors: tuple[float, ...] = field(default=())
+    within_limits: bool = True
 
 
-def _error(robot: RobotModel, q: np.ndarray, target: IKTarget, scale: float, data
-           ) -> tuple[np.ndarray, np.ndarray, float, float]:
-    """(weighted error vector, selected Jacobian rows, position error, orientation error)."""
-    pose = robot.flange(q, data=data)
-    jac = robot.jacobian(q, data=data)
-    parts, rows = [], []
-    pos_err = ori_err = 0.0
-    if target.position is not None:
-        e_p = target.position - pose[:3, 3]
-        pos_err = float(np.linalg.norm(e_p))
-        parts.append(e_p)
-        rows.append(jac[:3])
-    if target.orientation is not None:
-        # Rotation vector of R_e = R_t Rᵀ: the world-frame rotation still to go.
-        # dR_e = -R_e [ω]×, so d log(R_e) = -Jlog3(R_e) ω: the exact first-order
-        # model, which keeps convergence quadratic away from small errors too.
-        r_e = target.orientation @ pose[:3, :3].T
-        e_o = pin.log3(r_e)
-        ori_err = float(np.linalg.norm(e_o))
-        parts.append(scale * e_o)
-        rows.append(scale * (pin.Jlog3(r_e) @ jac[3:]))
-    return np.concatenate(parts), np.vstack(rows), pos_err, ori_err
+class _Problem:
+    """The stacked system of a list of targets on one model, with its own workspace."""
+
+    def __init__(self, robot: RobotModel, targets: Sequence[IKTarget], opts: IKOptions) -> None:
+        self.model = robot.pin_model
+        self.data = robot.create_data()
+        self.targets = list(targets)
+        self.ls = opts.length_scale
+        self.fids = []
+        for t in self.targets:
+            if not self.model.existFrame(t.frame):
+                ops = [f.name for f in self.model.frames if f.type == pin.FrameType.OP_FRAME]
+                raise ModelError(f"IK target frame {t.frame!r} is not a frame of the model; "
+                                 f"its operational frames are {ops}")
+            self.fids.append(self.model.getFrameId(t.frame))
+        self.rows = sum(3 if t.constrain != "pose" else 6 for t in self.targets)
+        self.nq = robot.nq
+        # thesis: prismatic joint steps in length_scale units (a column scale).
+        self.col_scale = np.array([self.ls if j.joint_type is JointType.PRISMATIC else 1.0
+                                   for j in robot.dh.joints])
+
+    def _kinematics(self, q: np.ndarray) -> None:
+        pin.computeJointJacobians(self.model, self.data, q)
+        pin.updateFramePlacements(self.model, self.data)
+
+    def errors(self, q: np.ndarray) -> tuple[float, tuple[float, ...], tuple[float, ...]]:
+        """(residual m, per-target position errors m, per-target orientation errors rad)."""
+        pin.framesForwardKinematics(self.model, self.data, q)
+        return self._errors()
+
+    def _errors(self) -> tuple[float, tuple[float, ...], tuple[float, ...]]:
+        pos, ori, total = [], [], 0.0
+        for t, fid in zip(self.targets, self.fids):
+            m = self.data.oMf[fid]
+            pe = oe = float("nan")
+            if t.position is not None:
+                pe = float(np.linalg.norm(t.position - m.translation))
+                total += pe * pe
+            if t.orientation is not None:
+                oe = float(np.linalg.norm(pin.log3(m.rotation.T @ t.orientation)))
+                total += (self.ls * oe) ** 2
+            pos.append(pe)
+            ori.append(oe)
+        return float(np.sqrt(total)), tuple(pos), tuple(ori)
+
+    def world_system(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """dls: (weighted world-frame error e, m; its Jacobian) at ``q``."""
+        self._kinematics(q)
+        e = np.empty(self.rows)
+        jac = np.empty((self.rows, self.nq))
+        r = 0
+        for t, fid in zip(self.targets, self.fids):
+            m = self.data.oMf[fid]
+            j = pin.getFrameJacobian(self.model, self.data, fid,
+                                     pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
+            if t.position is not None:
+                e[r:r + 3] = t.position - m.translation
+                jac[r:r + 3] = j[:3]
+                r += 3
+            if t.orientation is not None:
+                # Rotation vector of R_e = R_t Rᵀ: the world-frame rotation still to go.
+                # dR_e = -R_e [ω]×, so d log(R_e) = -Jlog3(R_e) ω: the exact first-order
+                # model, which keeps convergence quadratic away from small errors too.
+                r_e = t.orientation @ m.rotation.T
+                e[r:r + 3] = self.ls * pin.log3(r_e)
+                jac[r:r + 3] = self.ls * (pin.Jlog3(r_e) @ j[3:])
+                r += 3
+        return e, jac
+
+    def body_system(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """thesis: (stacked body residual D, stacked body Jacobian J), lengths in ls units."""
+        self._kinematics(q)
+        d = np.empty(self.rows)
+        jac = np.empty((self.rows, self.nq))
+        r = 0
+        for t, fid in zip(self.targets, self.fids):
+            m = self.data.oMf[fid]
+            j = pin.getFrameJacobian(self.model, self.data, fid, pin.ReferenceFrame.LOCAL)
+            if t.constrain == "pose":
+                # log(T⁻¹ T_d)^∨ = (v, ω), Pinocchio's Motion order is linear first too.
+                twist = pin.log6(m.actInv(pin.SE3(t.orientation, t.position))).vector
+                d[r:r + 3] = twist[:3] / self.ls
+                d[r + 3:r + 6] = twist[3:]
+                jac[r:r + 3] = j[:3] / self.ls
+                jac[r + 3:r + 6] = j[3:]
+                r += 6
+            elif t.constrain == "position":
+                d[r:r + 3] = m.rotation.T @ (t.position - m.translation) / self.ls
+                jac[r:r + 3] = j[:3] / self.ls
+                r += 3
+            else:
+                d[r:r + 3] = pin.log3(m.rotation.T @ t.orientation)
+                jac[r:r + 3] = j[3:]
+                r += 3
+        return d, jac * self.col_scale
 
 
-def _attempt(robot: RobotModel, q0: np.ndarray, target: IKTarget, opts: IKOptions,
-             lo: np.ndarray, hi: np.ndarray, data) -> tuple[np.ndarray, float, float, float, int]:
+def _dls_attempt(problem: _Problem, q0: np.ndarray, opts: IKOptions, lo: np.ndarray,
+                 hi: np.ndarray) -> tuple[np.ndarray, float, int]:
+    """One damped least-squares attempt: (best q, its residual, iterations)."""
     q = np.clip(q0, lo, hi) if opts.respect_limits else q0.copy()
-    e, jac, pe, oe = _error(robot, q, target, opts.length_scale, data)
+    e, jac = problem.world_system(q)
     cost = float(e @ e)
     lam = opts.damping
     history = [cost]
+    eye = np.eye(problem.rows)
     for it in range(1, opts.max_iterations + 1):
         if np.sqrt(cost) <= opts.tolerance:
-            return q, np.sqrt(cost), pe, oe, it - 1
+            return q, np.sqrt(cost), it - 1
         # A stalled attempt (a local minimum, or a limit in the way) gives up
         # early, so the restarts get the iterations.
         if lam >= 1e3 or (len(history) > STALL_WINDOW
                           and cost > (1.0 - 1e-3) * history[-STALL_WINDOW - 1]):
-            return q, np.sqrt(cost), pe, oe, it - 1
-        jjt = jac @ jac.T
-        dq = jac.T @ np.linalg.solve(jjt + lam * lam * np.eye(jjt.shape[0]), e)
+            return q, np.sqrt(cost), it - 1
+        dq = jac.T @ np.linalg.solve(jac @ jac.T + lam * lam * eye, e)
         q_new = q + dq
         if opts.respect_limits:
             q_new = np.clip(q_new, lo, hi)
-        e_new, jac_new, pe_new, oe_new = _error(robot, q_new, target, opts.length_scale, data)
+        e_new, jac_new = problem.world_system(q_new)
         cost_new = float(e_new @ e_new)
         if cost_new < cost:
-            q, e, jac, pe, oe, cost = q_new, e_new, jac_new, pe_new, oe_new, cost_new
+            q, e, jac, cost = q_new, e_new, jac_new, cost_new
             lam = max(lam * 0.5, 1e-9)
         else:
             lam = min(lam * 4.0, 1e3)
         history.append(cost)
-    return q, np.sqrt(cost), pe, oe, opts.max_iterations
+    return q, np.sqrt(cost), opts.max_iterations
 
 
-def solve_ik(robot: RobotModel, target: IKTarget, *, seed: np.ndarray | None = None,
-             options: IKOptions = IKOptions()) -> IKResult:
-    """Joint positions that bring the flange to ``target``.
+def _thesis(problem: _Problem, q0: np.ndarray, opts: IKOptions
+            ) -> tuple[np.ndarray, bool, int, str]:
+    """Yang's iteration: (final q, step criterion met, iterations, why not)."""
+    q = q0.copy()
+    for it in range(1, opts.max_iterations + 1):
+        d, jac = problem.body_system(q)
+        step = np.linalg.pinv(jac) @ d          # in rad and length_scale units
+        q_new = q + step * problem.col_scale
+        if not np.all(np.isfinite(q_new)):
+            return q, False, it, f"the iteration diverged at iteration {it}"
+        q = q_new
+        if float(np.linalg.norm(step)) < opts.step_tolerance:
+            return q, True, it, ""
+    return q, False, opts.max_iterations, (
+        f"the step norm did not fall below eps = {opts.step_tolerance:g} within "
+        f"{opts.max_iterations} iterations")
+
+
+def solve_ik(robot: RobotModel, target: IKTarget | Sequence[IKTarget], *,
+             seed: np.ndarray | None = None, options: IKOptions = IKOptions()) -> IKResult:
+    """Joint positions that bring the targets' frames to their targets.
 
     :param robot: the model.
-    :param target: the pose, position or orientation to reach (world frame).
-    :param seed: the start configuration; default a pseudo-random configuration
-        within the limits drawn from ``options.random_seed`` (the middle of the
-        limits is the straight, singular arm for many module sets).
-    :param options: tolerance, iteration cap, weighting, limits, restarts.
-    :return: an :class:`IKResult`; ``success`` False with the residual if the
-        target is not reached (unreachable, outside the limits, or a local minimum).
+    :param target: one :class:`IKTarget` or a non-empty list of them (at most
+        one per frame), stacked into one system.
+    :param seed: the start configuration, shape (N,); default a pseudo-random
+        configuration within the limits drawn from ``options.random_seed``
+        (the middle of the limits is the straight, singular arm for many module
+        sets). The thesis method needs a seed to reproduce the thesis.
+    :param options: method, tolerance, iteration cap, weighting, limits, restarts.
+    :return: an :class:`IKResult`; ``success`` False with the residuals and a
+        message if the target is not reached (unreachable, outside the limits,
+        a local minimum, or the iteration cap).
+    :raises ModelError: on an empty target list, an unknown or repeated frame,
+        or a seed of the wrong size or not finite.
     """
+    targets = [target] if isinstance(target, IKTarget) else list(target)
+    if not targets or not all(isinstance(t, IKTarget) for t in targets):
+        raise ModelError("solve_ik needs an IKTarget or a non-empty list of IKTargets")
+    frames = [t.frame for t in targets]
+    if len(set(frames)) != len(frames):
+        raise ModelError(f"IK targets name a frame more than once ({frames}); give one target "
+                         f"per frame with what it constrains")
+    problem = _Problem(robot, targets, options)
     lo = np.array([j.position_min for j in robot.dh.joints])
     hi = np.array([j.position_max for j in robot.dh.joints])
     rng = np.random.default_rng(options.random_seed)
-    q0 = rng.uniform(lo, hi) if seed is None else robot.dh.check_q(seed, "seed")
-    data = robot.create_data()
-    best = None
+    q0 = rng.uniform(lo, hi) if seed is None else robot.dh.check_q(seed, "seed").copy()
+
+    def result(q: np.ndarray, success: bool, iterations: int, message: str) -> IKResult:
+        res, pos, ori = problem.errors(q)
+        finite = [v for v in pos if v == v]
+        finite_o = [v for v in ori if v == v]
+        within = bool(np.all(q >= lo) and np.all(q <= hi))
+        return IKResult(q=q, success=success, residual=res,
+                        position_error=max(finite, default=0.0),
+                        orientation_error=max(finite_o, default=0.0), iterations=iterations,
+                        message=message, position_errors=pos, orientation_errors=ori,
+                        within_limits=within)
+
+    if options.method == "thesis":
+        q, stepped, its, why = _thesis(problem, q0, options)
+        res = problem.errors(q)[0] if np.all(np.isfinite(q)) else float("inf")
+        if stepped and res <= options.tolerance:
+            return result(q, True, its, "converged")
+        if stepped:
+            why = (f"the step fell below eps = {options.step_tolerance:g} at a point with "
+                   f"residual {res:.3g} m > tolerance {options.tolerance:g} m: a stationary "
+                   f"point, the target may be unreachable (thesis mode has no restarts)")
+        out = result(q, False, its, "")
+        return replace(out, message=(
+            f"did not converge: {why}; residual {out.residual:.3g} m (position "
+            f"{out.position_error:.3g} m, orientation {out.orientation_error:.3g} rad)"))
+
+    best: tuple[np.ndarray, float] | None = None
     total = 0
     for attempt in range(options.restarts + 1):
         start = q0 if attempt == 0 else rng.uniform(lo, hi)
-        q, res, pe, oe, its = _attempt(robot, start, target, options, lo, hi, data)
+        q, res, its = _dls_attempt(problem, start, options, lo, hi)
         total += its
         if best is None or res < best[1]:
-            best = (q, res, pe, oe)
+            best = (q, res)
         if res <= options.tolerance:
-            return IKResult(q=q, success=True, residual=res, position_error=pe,
-                            orientation_error=oe, iterations=total, message="converged")
-    q, res, pe, oe = best
-    return IKResult(
-        q=q, success=False, residual=res, position_error=pe, orientation_error=oe,
-        iterations=total,
-        message=(f"did not converge: residual {res:.3g} m (position {pe:.3g} m, orientation "
-                 f"{oe:.3g} rad) after {options.restarts + 1} attempts of at most "
-                 f"{options.max_iterations} iterations; the target may be unreachable or "
-                 f"outside the joint limits"))
+            return result(q, True, total, "converged")
+    out = result(best[0], False, total, "")
+    return replace(out, message=(
+        f"did not converge: residual {out.residual:.3g} m (position {out.position_error:.3g} m, "
+        f"orientation {out.orientation_error:.3g} rad) after {options.restarts + 1} attempts "
+        f"of at most {options.max_iterations} iterations; the target may be unreachable or "
+        f"outside the joint limits"))
