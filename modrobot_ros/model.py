@@ -16,8 +16,19 @@ moves, so its motion is exactly ``R_z(q)`` (revolute) or ``T_z(q)``
 
 Pinocchio's universe frame is the world; the base pose and gravity of the
 assembly are folded into the first placement and ``model.gravity``. Operational
-frames ``dh_0`` … ``dh_{N+1}`` are the D-H frames and ``flange`` the output
-connector of the last module.
+frames ``dh_0`` … ``dh_{L}`` are the D-H frames (``L = len(dh.links)``: N + 1
+for a chain) and ``flange`` the output connector of the last module.
+
+Trees (``docs/trees.md``). Joint ``k``'s parent joint is the joint of module
+``parents[k]`` (the universe for module 0). A branching module's joint moves
+several D-H rows (one per output connector), each with its own ``T_z(-p)
+R_z(γ)``: the Pinocchio joint sits where the first of them (its *lead row*)
+puts it, and every other row ``r`` is attached with the constant placement
+``joint_placement(lead)⁻¹ · joint_placement(r) · body_placement(r)`` (z
+rotations and z translations commute with the joint motion). Every row's body
+is appended to that joint, so it carries the union of its outgoing bodies.
+There is one operational frame per flange, named as in ``DHModel.flanges``
+(``flange`` for a chain, ``flange_<k>`` per leaf of a tree).
 """
 
 from __future__ import annotations
@@ -26,7 +37,7 @@ import numpy as np
 import pinocchio as pin
 
 from modrobot_ros.errors import ModelError
-from modrobot_ros.frames import rot_x, rot_z, trans_x, trans_z
+from modrobot_ros.frames import inverse, rot_x, rot_z, trans_x, trans_z
 from modrobot_ros.records import JointType
 from modrobot_ros.synthesis import DHLink, DHModel
 
@@ -48,13 +59,15 @@ def _se3(t: np.ndarray) -> pin.SE3:
 
 
 def build_pinocchio_model(dh: DHModel) -> pin.Model:
-    """The ``pinocchio.Model`` of a synthesised serial robot.
+    """The ``pinocchio.Model`` of a synthesised robot (a chain or a tree).
 
     Link 1 is fixed to the base: its inertia does not enter the dynamics of a
     fixed-base arm, so it is not attached (it appears in the URDF base link).
 
     :param dh: the synthesis result.
-    :return: a model with N joints named like ``dh.joint_names``.
+    :return: a model with N joints named like ``dh.joint_names``, in the same
+        order (``q`` indices are joint indices), frames ``dh_0..dh_{L}`` and
+        one frame per flange.
     """
     model = pin.Model()
     model.name = "modrobot"
@@ -62,28 +75,36 @@ def build_pinocchio_model(dh: DHModel) -> pin.Model:
     links = dh.links
     frame_0 = np.array(dh.world2base)
     model.addFrame(pin.Frame("dh_0", 0, 0, _se3(frame_0), pin.FrameType.OP_FRAME))
-    # Pose of the parent D-H frame in the parent Pinocchio joint's frame.
-    parent_joint = 0
-    parent2frame = frame_0 @ links[0].transform()
-    model.addFrame(pin.Frame("dh_1", 0, 0, _se3(parent2frame), pin.FrameType.OP_FRAME))
-    for i, link in enumerate(links[1:], start=2):
-        info = dh.joints[link.joint]
+    # carriers[f] = (Pinocchio joint that carries D-H frame f, pose of f in it).
+    carriers: dict[int, tuple[int, np.ndarray]] = {1: (0, frame_0 @ links[0].transform())}
+    model.addFrame(pin.Frame("dh_1", 0, 0, _se3(carriers[1][1]), pin.FrameType.OP_FRAME))
+    for k, info in enumerate(dh.joints):
+        # Joint k acts on z of frame k + 1 (module k's PJ frame); its parent joint
+        # carries that frame. Parents come first in bus order, so it is known.
+        parent_joint, parent2frame = carriers[k + 1]
+        rows = dh.child_links(k + 1)
+        lead = links[rows[0]]
         if info.joint_type is JointType.REVOLUTE:
             jmodel = pin.JointModelRZ()
         else:
             jmodel = pin.JointModelPZ()
-        placement = parent2frame @ joint_placement(link)
         jid = model.addJoint(
-            parent_joint, jmodel, _se3(placement), info.name,
+            parent_joint, jmodel, _se3(parent2frame @ joint_placement(lead)), info.name,
             np.array([info.effort_max]), np.array([info.velocity_max]),
             np.array([info.position_min]), np.array([info.position_max]))
-        body = body_placement(link)
-        inertia = pin.Inertia(link.mass, np.array(link.com), np.array(link.inertia_com))
-        model.appendBodyToJoint(jid, inertia, _se3(body))
-        model.addFrame(pin.Frame(f"dh_{i}", jid, 0, _se3(body), pin.FrameType.OP_FRAME))
-        parent_joint, parent2frame = jid, body
-    model.addFrame(pin.Frame(FLANGE_FRAME, parent_joint, 0,
-                             _se3(parent2frame @ dh.last2flange), pin.FrameType.OP_FRAME))
+        lead2joint = inverse(joint_placement(lead))
+        for r in rows:
+            link = links[r]
+            body = body_placement(link) if r == rows[0] else (
+                lead2joint @ joint_placement(link) @ body_placement(link))
+            inertia = pin.Inertia(link.mass, np.array(link.com), np.array(link.inertia_com))
+            model.appendBodyToJoint(jid, inertia, _se3(body))
+            model.addFrame(pin.Frame(f"dh_{r + 1}", jid, 0, _se3(body), pin.FrameType.OP_FRAME))
+            carriers[r + 1] = (jid, body)
+    for flange in dh.flanges:
+        jid, body = carriers[flange.frame]
+        model.addFrame(pin.Frame(flange.name, jid, 0, _se3(body @ flange.frame2flange),
+                                 pin.FrameType.OP_FRAME))
     return model
 
 
@@ -108,8 +129,12 @@ class RobotModel:
                 f"the Pinocchio model has {self.pin_model.nq} joints, the synthesis {dh.nq}")
         self.friction = np.array(dh.friction)
         self.friction.setflags(write=False)
-        self.flange_id = self.pin_model.getFrameId(FLANGE_FRAME)
-        self._frame_ids = [self.pin_model.getFrameId(f"dh_{i}") for i in range(dh.nq + 2)]
+        #: Names of the flanges, as in ``dh.flanges`` (``["flange"]`` for a chain).
+        self.flange_names = dh.flange_names
+        self.flange_ids = [self._frame_id(name) for name in self.flange_names]
+        #: Frame id of the first flange (the only one of a chain).
+        self.flange_id = self.flange_ids[0]
+        self._frame_ids = [self.pin_model.getFrameId(f"dh_{i}") for i in range(len(dh.links) + 1)]
         # The default workspace is made on first use: pinocchio.Data holds 6×N
         # matrices per joint, so allocating it costs O(N²) and dominates the
         # build of a long chain (bench/bench_synthesis.py).
@@ -123,6 +148,12 @@ class RobotModel:
     def joint_names(self) -> list[str]:
         return self.dh.joint_names
 
+    def _frame_id(self, name: str) -> int:
+        if not self.pin_model.existFrame(name):
+            raise ModelError(f"the Pinocchio model has no frame {name!r}; the flanges are "
+                             f"{self.dh.flange_names}")
+        return self.pin_model.getFrameId(name)
+
     def create_data(self) -> pin.Data:
         """A fresh workspace for this model."""
         return self.pin_model.createData()
@@ -135,29 +166,39 @@ class RobotModel:
         return self._data
 
     def forward_kinematics(self, q: np.ndarray, *, data: pin.Data | None = None
-                           ) -> tuple[np.ndarray, list[np.ndarray]]:
-        """World poses of the flange and of the D-H frames 0..N+1.
+                           ) -> tuple[list[np.ndarray], list[np.ndarray]]:
+        """World poses of every flange and of every D-H frame.
 
-        :return: ``(world2flange, [world2dh_0, ..., world2dh_{N+1}])``, 4×4 each.
+        :return: ``(flanges, frames)``: ``flanges[i]`` is ``world2flange`` of
+            :attr:`flange_names` ``[i]`` (one for a chain), ``frames`` the D-H
+            frames ``world2dh_0 .. world2dh_{L}`` (L = N + 1 for a chain), 4×4 each.
         """
         q = self.dh.check_q(q)
         d = self._ws(data)
         pin.framesForwardKinematics(self.pin_model, d, q)
         frames = [d.oMf[i].homogeneous for i in self._frame_ids]
-        return d.oMf[self.flange_id].homogeneous, frames
+        return [d.oMf[i].homogeneous for i in self.flange_ids], frames
 
     def flange(self, q: np.ndarray, *, data: pin.Data | None = None) -> np.ndarray:
-        """``world2flange`` at ``q``, 4×4."""
+        """``world2flange`` at ``q``, 4×4: the only flange of a chain, the first
+        leaf's of a tree (:meth:`forward_kinematics` gives them all)."""
         q = self.dh.check_q(q)
         d = self._ws(data)
         pin.framesForwardKinematics(self.pin_model, d, q)
         return d.oMf[self.flange_id].homogeneous
 
-    def jacobian(self, q: np.ndarray, *, data: pin.Data | None = None) -> np.ndarray:
-        """Geometric Jacobian of the flange origin, 6×N, rows [v; ω] in world axes."""
+    def jacobian(self, q: np.ndarray, *, frame: str | None = None,
+                 data: pin.Data | None = None) -> np.ndarray:
+        """Geometric Jacobian of a frame's origin, 6×N, rows [v; ω] in world axes.
+
+        :param frame: a flange name (:attr:`flange_names`) or another frame of
+            the model (``dh_<i>``); default the first flange.
+        :raises ModelError: if ``q`` is bad or there is no such frame.
+        """
         q = self.dh.check_q(q)
+        frame_id = self.flange_id if frame is None else self._frame_id(frame)
         d = self._ws(data)
-        jac = pin.computeFrameJacobian(self.pin_model, d, q, self.flange_id,
+        jac = pin.computeFrameJacobian(self.pin_model, d, q, frame_id,
                                        pin.ReferenceFrame.LOCAL_WORLD_ALIGNED)
         # eigenpy hands a 6×1 matrix back as a flat array: keep the 2-D shape.
         return np.array(jac).reshape(6, self.nq)

@@ -61,11 +61,11 @@ class ServedModel:
                 "coriolis": self.robot.coriolis(q_, dq_, data=data).tolist()}
 
     def kinematics(self, q: Sequence[float]) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
-        """(world2flange, D-H frames 0..N+1, 6×N flange Jacobian) at ``q``."""
+        """(world2flange of the first flange, all D-H frames, 6×N flange Jacobian) at ``q``."""
         q_ = self._vector(q, "q", empty_is_zero=False)
         data = self.robot.create_data()
-        flange, frames = self.robot.forward_kinematics(q_, data=data)
-        return flange, frames, self.robot.jacobian(q_, data=data)
+        flanges, frames = self.robot.forward_kinematics(q_, data=data)
+        return flanges[0], frames, self.robot.jacobian(q_, data=data)
 
 
 def build_served_model(blobs: Sequence[bytes], parents: Sequence[int], *, configuration_id: str,
