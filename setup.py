@@ -18,6 +18,7 @@ CONSOLE_SCRIPTS = [
     'modrobot_can_scan = modrobot_ros.cli.can_scan:main',
     'modrobot_can_bridge = modrobot_ros.nodes.can_bridge:main',
     'modrobot_can_sim_stack = modrobot_ros.nodes.can_stack:main',
+    'modrobot_aim2assembly = modrobot_ros.cli.aim2assembly:main',
 ]
 
 
