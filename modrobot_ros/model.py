@@ -108,6 +108,23 @@ def build_pinocchio_model(dh: DHModel) -> pin.Model:
     return model
 
 
+def is_depth_first(model: pin.Model) -> bool:
+    """True if every joint's subtree is a contiguous range of joint indices.
+
+    That holds iff each joint's parent lies on the path from the universe to
+    the joint added just before it.
+    """
+    path = [0]
+    for i in range(1, model.njoints):
+        parent = model.parents[i]
+        while path and path[-1] != parent:
+            path.pop()
+        if not path:
+            return False
+        path.append(i)
+    return True
+
+
 class RobotModel:
     """Kinematics and dynamics of a synthesised robot, computed with Pinocchio.
 
@@ -135,6 +152,10 @@ class RobotModel:
         #: Frame id of the first flange (the only one of a chain).
         self.flange_id = self.flange_ids[0]
         self._frame_ids = [self.pin_model.getFrameId(f"dh_{i}") for i in range(len(dh.links) + 1)]
+        #: True if the joints are in depth-first order (every chain), which
+        #: Pinocchio's CRBA, Cholesky and ``Model.check`` need; RNEA, ABA,
+        #: gravity and the kinematics and Jacobians work in any parents-first order.
+        self.depth_first = is_depth_first(self.pin_model)
         # The default workspace is made on first use: pinocchio.Data holds 6×N
         # matrices per joint, so allocating it costs O(N²) and dominates the
         # build of a long chain (bench/bench_synthesis.py).
@@ -215,11 +236,26 @@ class RobotModel:
         return pin.computeGeneralizedGravity(self.pin_model, self._ws(data), q).copy()
 
     def mass_matrix(self, q: np.ndarray, *, data: pin.Data | None = None) -> np.ndarray:
-        """M(q), symmetric N×N."""
+        """M(q), symmetric N×N.
+
+        Pinocchio's CRBA writes each joint's row over the contiguous block of
+        its subtree, so it needs the joints in depth-first order (Pinocchio
+        issue #1897). Bus order is only parents-first; for a tree whose bus
+        order is not depth-first, M is built column by column from RNEA
+        (M e_j = rnea(q, 0, e_j) - g(q)), which needs no ordering: N + 1
+        recursions instead of one CRBA.
+        """
         q = self.dh.check_q(q)
-        m = np.array(pin.crba(self.pin_model, self._ws(data), q)).reshape(self.nq, self.nq)
-        # crba fills the upper triangle only.
-        return np.triu(m) + np.triu(m, 1).T
+        d = self._ws(data)
+        if self.depth_first:
+            m = np.array(pin.crba(self.pin_model, d, q)).reshape(self.nq, self.nq)
+            # crba fills the upper triangle only.
+            return np.triu(m) + np.triu(m, 1).T
+        zero = np.zeros(self.nq)
+        g = pin.computeGeneralizedGravity(self.pin_model, d, q).copy()
+        m = np.column_stack([pin.rnea(self.pin_model, d, q, zero, e) - g
+                             for e in np.eye(self.nq)])
+        return 0.5 * (m + m.T)
 
     def coriolis(self, q: np.ndarray, dq: np.ndarray, *, data: pin.Data | None = None
                  ) -> np.ndarray:
