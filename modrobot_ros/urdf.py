@@ -5,11 +5,14 @@ The URDF mirrors :func:`modrobot_ros.model.build_pinocchio_model` exactly:
 * ``base_link`` is the world frame; it carries link 1 (the proximal part of
   the first module, fixed to the base) as its inertial.
 * ``link_k`` (k = 1..N) is the frame of joint ``joint_k``, on the joint axis
-  z, and carries the rigid body that joint moves (D-H link k+1). Its
+  z, and carries the rigid body that joint moves (D-H link k+1 of a chain; on
+  a tree the union of every D-H row leaving module k's frame). Its
   ``<inertial>`` origin is the centre of mass, with the tensor about the
   centre of mass along the link axes (full tensor, off-diagonal terms kept).
-* ``flange`` hangs on ``link_N`` by a fixed joint: the output connector frame
-  of the last module.
+* ``link_k``'s parent is the link of the joint of module k's parent module
+  (``base_link`` for module 0), so a tree comes out as a URDF tree.
+* ``flange`` (chain) or ``flange_<k>`` (one per leaf of a tree) hangs on the
+  leaf's link by a fixed joint: the output connector 0 frame of that leaf.
 
 Joint origins are written as ``xyz`` + ``rpy`` (URDF's fixed-axis roll, pitch,
 yaw) with 17 significant digits, so a parser recovers the model to ~1e-15.
@@ -19,11 +22,16 @@ Limits are the modules' position, velocity and effort limits.
 from __future__ import annotations
 
 import numpy as np
+import pinocchio as pin
 
-from modrobot_ros.frames import matrix_to_rpy
+from modrobot_ros.frames import inverse, matrix_to_rpy
 from modrobot_ros.model import body_placement, joint_placement
 from modrobot_ros.records import JointType
-from modrobot_ros.synthesis import DHModel
+from modrobot_ros.synthesis import DHLink, DHModel
+
+
+def _se3(t: np.ndarray) -> pin.SE3:
+    return pin.SE3(np.array(t[:3, :3]), np.array(t[:3, 3]))
 
 BASE_LINK = "base_link"
 
@@ -57,15 +65,21 @@ def _inertial(mass: float, com: np.ndarray, inertia: np.ndarray) -> list[str]:
     ]
 
 
-def _body_in_joint_frame(body: np.ndarray, com: np.ndarray, inertia: np.ndarray
-                         ) -> tuple[np.ndarray, np.ndarray]:
-    """Centre of mass and tensor about it, moved from a D-H frame into its joint frame."""
-    rot = body[:3, :3]
-    return body[:3, :3] @ com + body[:3, 3], rot @ inertia @ rot.T
+def _link_inertia(rows: list[tuple[np.ndarray, DHLink]]) -> tuple[float, np.ndarray, np.ndarray]:
+    """Mass, centre of mass and tensor about it of the union of ``(placement, row)`` bodies.
+
+    URDF has one ``<inertial>`` per link, so the bodies of every D-H row a
+    joint moves (several on a tree) are summed, each moved into the link frame.
+    """
+    total = pin.Inertia.Zero()
+    for placement, row in rows:
+        body = pin.Inertia(row.mass, np.array(row.com), np.array(row.inertia_com))
+        total += _se3(placement).act(body)
+    return float(total.mass), np.array(total.lever), np.array(total.inertia)
 
 
 def to_urdf(dh: DHModel, *, name: str = "modrobot") -> str:
-    """The URDF text of a synthesised serial robot.
+    """The URDF text of a synthesised robot, a chain or a tree.
 
     :param dh: the synthesis result.
     :param name: the robot name attribute.
@@ -76,34 +90,44 @@ def to_urdf(dh: DHModel, *, name: str = "modrobot") -> str:
              f'<robot name="{name}">']
     links = dh.links
     base2frame1 = np.array(dh.world2base) @ links[0].transform()
-    com_0, inertia_0 = _body_in_joint_frame(base2frame1, links[0].com, links[0].inertia_com)
-    lines += [f'  <link name="{BASE_LINK}">', *_inertial(links[0].mass, com_0, inertia_0),
-              "  </link>"]
-    parent, parent2frame = BASE_LINK, base2frame1
-    for link in links[1:]:
-        info = dh.joints[link.joint]
-        child = link_name(link.joint)
-        body = body_placement(link)
-        com, inertia = _body_in_joint_frame(body, link.com, link.inertia_com)
+    mass, com, inertia = _link_inertia([(base2frame1, links[0])])
+    lines += [f'  <link name="{BASE_LINK}">', *_inertial(mass, com, inertia), "  </link>"]
+    # carriers[f] = (URDF link that carries D-H frame f, pose of f in that link).
+    carriers: dict[int, tuple[str, np.ndarray]] = {1: (BASE_LINK, base2frame1)}
+    for k, info in enumerate(dh.joints):
+        parent, parent2frame = carriers[k + 1]
+        rows = dh.child_links(k + 1)
+        lead = links[rows[0]]
+        lead2joint = inverse(joint_placement(lead))
+        bodies = []
+        for r in rows:
+            link = links[r]
+            body = body_placement(link) if r == rows[0] else (
+                lead2joint @ joint_placement(link) @ body_placement(link))
+            bodies.append((body, link))
+            carriers[r + 1] = (link_name(k), body)
+        child = link_name(k)
+        mass, com, inertia = _link_inertia(bodies)
         kind = "revolute" if info.joint_type is JointType.REVOLUTE else "prismatic"
         lines += [
-            f'  <link name="{child}">', *_inertial(link.mass, com, inertia), "  </link>",
+            f'  <link name="{child}">', *_inertial(mass, com, inertia), "  </link>",
             f'  <joint name="{info.name}" type="{kind}">',
             f'    <parent link="{parent}"/>',
             f'    <child link="{child}"/>',
-            f"    {_origin(parent2frame @ joint_placement(link))}",
+            f"    {_origin(parent2frame @ joint_placement(lead))}",
             '    <axis xyz="0 0 1"/>',
             f'    <limit lower="{_num(info.position_min)}" upper="{_num(info.position_max)}" '
             f'effort="{_num(info.effort_max)}" velocity="{_num(info.velocity_max)}"/>',
             f'    <dynamics damping="{_num(info.friction)}" friction="0.0"/>',
             "  </joint>",
         ]
-        parent, parent2frame = child, body
-    lines += ['  <link name="flange"/>',
-              '  <joint name="flange_joint" type="fixed">',
-              f'    <parent link="{parent}"/>',
-              '    <child link="flange"/>',
-              f"    {_origin(parent2frame @ dh.last2flange)}",
-              "  </joint>",
-              "</robot>", ""]
+    for flange in dh.flanges:
+        parent, parent2frame = carriers[flange.frame]
+        lines += [f'  <link name="{flange.name}"/>',
+                  f'  <joint name="{flange.name}_joint" type="fixed">',
+                  f'    <parent link="{parent}"/>',
+                  f'    <child link="{flange.name}"/>',
+                  f"    {_origin(parent2frame @ flange.frame2flange)}",
+                  "  </joint>"]
+    lines += ["</robot>", ""]
     return "\n".join(lines)

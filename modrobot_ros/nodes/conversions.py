@@ -16,7 +16,7 @@ from modrobot_ros.errors import ModelError
 from modrobot_ros.frames import rot_z
 from modrobot_ros.records import (INERTIA_RTOL, JointParams, JointType, PartParams,
                                   inertia_from_six, inertia_to_six)
-from modrobot_ros.synthesis import FIXED, DHLink, DHModel, JointInfo, joint_name
+from modrobot_ros.synthesis import FIXED, DHLink, DHModel, Flange, JointInfo, joint_name
 
 _JOINT_CODES = {JointType.REVOLUTE: JointParameters.REVOLUTE,
                 JointType.PRISMATIC: JointParameters.PRISMATIC}
@@ -69,8 +69,14 @@ def model_to_msg(dh: DHModel, configuration_id: str, stamp) -> RobotModel:
     for link in dh.links:
         msg.dh.append(DHParameters(
             a=link.a, alpha=link.alpha, p=link.p, n=link.n, gamma=link.gamma, phi=link.phi,
-            joint_type=_DH_CODES[link.joint_type], joint=link.joint, mass=link.mass,
+            joint_type=_DH_CODES[link.joint_type], joint=link.joint,
+            parent_frame=link.parent_frame, mass=link.mass,
             com=[float(v) for v in link.com], inertia_com=list(inertia_to_six(link.inertia_com))))
+    msg.parents = [int(p) for p in dh.parents]
+    msg.end_modules = [int(m) for m, _ in dh.end_connectors]
+    msg.end_connectors = [int(c) for _, c in dh.end_connectors]
+    msg.flange_names = [f.name for f in dh.flanges]
+    msg.flange_modules = [int(f.module) for f in dh.flanges]
     msg.world2base = [float(v) for v in np.asarray(dh.world2base).reshape(16)]
     msg.gravity = [float(v) for v in dh.gravity]
     msg.module_uids = list(dh.module_uids)
@@ -100,9 +106,17 @@ def model_from_msg(msg: RobotModel) -> DHModel:
     :raises ModelError: if the message is inconsistent (sizes, codes, non-finite values).
     """
     n = len(msg.joints)
-    if len(msg.joint_names) != n or len(msg.dh) != n + 1:
+    ends = len(msg.dh) - n
+    if len(msg.joint_names) != n or n < 1 or ends < 1:
         raise ModelError(f"RobotModel has {len(msg.joint_names)} names, {n} joints and "
-                         f"{len(msg.dh)} D-H rows; expected N, N and N+1")
+                         f"{len(msg.dh)} D-H rows; expected N >= 1, N and at least N+1")
+    if len(msg.parents) != n or len(msg.end_modules) != ends or len(msg.end_connectors) != ends:
+        raise ModelError(f"RobotModel has {len(msg.parents)} parents and {len(msg.end_modules)}/"
+                         f"{len(msg.end_connectors)} end modules/connectors for {n} joints and "
+                         f"{ends} end rows")
+    if len(msg.flange_names) != len(msg.flange_modules) or not msg.flange_names:
+        raise ModelError(f"RobotModel has {len(msg.flange_names)} flange names and "
+                         f"{len(msg.flange_modules)} flange modules; expected one pair per leaf")
     joints = []
     for k, (name, j) in enumerate(zip(msg.joint_names, msg.joints)):
         if j.joint_type not in _JOINT_TYPES:
@@ -127,18 +141,44 @@ def model_from_msg(msg: RobotModel) -> DHModel:
         inertia_com = inertia_from_six(row.inertia_com)
         _check_body(i, row.mass, inertia_com)
         inertia_origin = inertia_com + row.mass * (float(com @ com) * np.eye(3) - np.outer(com, com))
+        if not 0 <= row.parent_frame <= i:
+            raise ModelError(f"D-H row {i} starts at frame {row.parent_frame}; it must start at "
+                             f"an earlier frame (0..{i})")
         links.append(DHLink(a=row.a, alpha=row.alpha, p=row.p, n=row.n, gamma=row.gamma,
                             joint_type=_DH_TYPES[row.joint_type], joint=row.joint, phi=row.phi,
                             case="", mass=row.mass, com=_frozen(com),
                             inertia_com=_frozen(inertia_com),
-                            inertia_origin=_frozen(inertia_origin)))
+                            inertia_origin=_frozen(inertia_origin),
+                            parent_frame=int(row.parent_frame)))
     world2base = np.array(msg.world2base, dtype=np.float64).reshape(4, 4)
     gravity = np.array(msg.gravity, dtype=np.float64)
     if not (np.all(np.isfinite(world2base)) and np.all(np.isfinite(gravity))):
         raise ModelError("RobotModel world2base and gravity must be finite")
+    parents = tuple(int(p) for p in msg.parents)
+    end_connectors = tuple((int(m), int(c)) for m, c in zip(msg.end_modules, msg.end_connectors))
+    for k, parent in enumerate(parents):
+        if not -1 <= parent < k or (k == 0) != (parent == -1):
+            raise ModelError(f"module {k} has parent {parent}; module 0 sits on the base (-1) "
+                             f"and every other module on an earlier one")
+        if links[k].parent_frame != parent + 1:
+            raise ModelError(f"D-H row {k} starts at frame {links[k].parent_frame} but module "
+                             f"{k}'s parent {parent} has frame {parent + 1}")
+    for e, (module, _connector) in enumerate(end_connectors):
+        if not 0 <= module < n or links[n + e].parent_frame != module + 1:
+            raise ModelError(f"end row {n + e} belongs to module {module} but starts at frame "
+                             f"{links[n + e].parent_frame}")
+    flanges = []
+    for name, module in zip(msg.flange_names, msg.flange_modules):
+        if (int(module), 0) not in end_connectors:
+            raise ModelError(f"flange {name!r} is on module {module}, whose connector 0 has no "
+                             f"end row")
+        row = n + end_connectors.index((int(module), 0))
+        flanges.append(Flange(name=str(name), module=int(module), frame=row + 1,
+                              frame2flange=_frozen(rot_z(-links[row].phi))))
     return DHModel(links=tuple(links), joints=tuple(joints), world2base=_frozen(world2base),
-                   last2flange=_frozen(rot_z(-links[-1].phi)), gravity=_frozen(gravity),
-                   module_uids=tuple(int(u) for u in msg.module_uids))
+                   last2flange=flanges[0].frame2flange, gravity=_frozen(gravity),
+                   module_uids=tuple(int(u) for u in msg.module_uids), flanges=tuple(flanges),
+                   parents=parents, end_connectors=end_connectors)
 
 
 def pose_from_matrix(t: np.ndarray) -> Pose:
