@@ -46,7 +46,8 @@ def test_inspect_agrees_with_reference(q: str, qd: str | None, qdd: str | None) 
     assert report["joint_names"] == [f"joint_{k}" for k in range(1, 6)]
     assert len(report["dh"]) == 6 and {"a", "alpha", "p", "n", "gamma", "joint_type"} <= set(
         report["dh"][0])
-    assert close(report["flange"], ref.flange(qv))
+    assert [f["name"] for f in report["flange"]] == ["flange"]
+    assert close(report["flange"][0]["pose"], ref.flange(qv))
     assert close(report["gravity"], ref.gravity(qv))
     assert close(report["mass_matrix"], ref.mass_matrix(qv))
     assert close(report["tau"], ref.inverse_dynamics(qv, dq, ddq))

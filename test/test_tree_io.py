@@ -118,3 +118,17 @@ def test_broken_tree_messages_are_refused(breakage, match) -> None:
     breakage(msg)
     with pytest.raises(ModelError, match=match):
         model_from_msg(msg)
+
+
+def test_inspect_reports_every_flange_of_a_tree() -> None:
+    from modrobot_ros.cli.inspect import inspect_assembly, quantized
+
+    asm = load_assembly(TWO_ARMS)
+    q = np.linspace(-0.5, 0.6, 7)
+    report = inspect_assembly(quantized(asm), q)
+    assert [f["name"] for f in report["flange"]] == ["flange_4", "flange_7"]
+    assert [f["module"] for f in report["flange"]] == [3, 6]
+    assert report["parents"] == [-1, 0, 1, 2, 0, 4, 5]
+    ref = ReferenceArm(quantized(asm))
+    for got, want in zip(report["flange"], ref.flanges(q), strict=True):
+        assert _close(got["pose"], want)

@@ -6,7 +6,9 @@ Usage::
 
 Prints one JSON object: ``joint_names``, ``dh`` (the extended D-H table,
 Giusti & Althoff Sec. III-A, one row per link, the first fixed to the base),
-``flange`` (world2flange, 4×4), ``gravity`` g(q), ``mass_matrix`` M(q) and
+``flange`` (one entry per leaf module: ``name``, ``module`` and ``pose``
+world2flange 4×4; a chain has one, named ``flange``), ``parents`` (each
+module's parent, -1 for the base), ``gravity`` g(q), ``mass_matrix`` M(q) and
 ``tau`` (inverse dynamics at q, q̇, q̈ with viscous friction), plus ``links``
 (mass, centre of mass and inertia of every link in its D-H frame), ``limits``
 and ``module_uids``. Omitted vectors are zero. Negative values need the ``=``
@@ -51,7 +53,8 @@ def quantized(assembly: Assembly) -> Assembly:
     from modrobot_ros import codec
 
     return Assembly(modules=tuple(codec.decode(codec.encode(m)) for m in assembly.modules),
-                    parents=assembly.parents, world2base=assembly.world2base,
+                    parents=assembly.parents, parent_connectors=assembly.parent_connectors,
+                    world2base=assembly.world2base,
                     gravity=assembly.gravity)
 
 
@@ -78,7 +81,9 @@ def inspect_assembly(assembly: Assembly, q: Sequence[float] | None = None,
                     j.position_max], "velocity": j.velocity_max, "effort": j.effort_max,
                     "friction": j.friction} for j in dh.joints],
         "q": q_.tolist(),
-        "flange": robot.flange(q_).tolist(),
+        "flange": [{"name": f.name, "module": f.module, "pose": pose.tolist()}
+                   for f, pose in zip(dh.flanges, dh.flange_poses(q_))],
+        "parents": list(dh.parents),
         "gravity": robot.gravity(q_).tolist(),
         "mass_matrix": robot.mass_matrix(q_).tolist(),
         "tau": robot.inverse_dynamics(q_, dq_, ddq_).tolist(),
