@@ -2,29 +2,36 @@
 
 Each :class:`ModuleFirmware` is the state machine of one module's
 microcontroller (``docs/can_protocol.md`` §3): it holds its blob and 64-bit
-uid, reads its enable-line input, drives its successor's enable line, takes a
-node id, sends its INFO, its blob segments and its heartbeat, and at runtime
-answers SYNC with joint feedback and accepts effort commands.
+uid, reads its enable-line input, drives one enable output per output
+connector (each the enable input of the module plugged into it), senses per
+output connector whether something is plugged in, takes a node id and learns
+where it hangs in the tree, sends its INFO, TOPOLOGY, blob segments and
+heartbeat, and at runtime answers SYNC with joint feedback and accepts effort
+commands.
 
-:class:`SimulatedEnableLine` models the daisy-chained enable/select wire
-between two connectors, and :class:`CanModuleSet` runs the firmwares of a
-whole arm on one python-can bus (``interface``, ``channel``, ``bitrate``; the
-``virtual`` interface in tests, ``socketcan`` on ``can0`` for a hardware test
-rig). Given a :class:`~modrobot_ros.sim_bus.SimBus` it reads the SimBus's
+:class:`SimulatedEnableLine` models one enable/select wire between an output
+connector (or the base) and the input of the module plugged into it, and
+:class:`CanModuleSet` runs the firmwares of a whole arm, a chain or a tree
+(wired as an :class:`~modrobot_ros.assembly.Assembly` says: module ``i``'s
+input on output ``parent_connectors[i]`` of module ``parents[i]``), on one
+python-can bus (``interface``, ``channel``, ``bitrate``; the ``virtual``
+interface in tests, ``socketcan`` on ``can0`` for a hardware test rig). Given
+a :class:`~modrobot_ros.sim_bus.SimBus` it reads the SimBus's
 ``modules`` list, so that ``unplug_tail``, ``plug``, ``corrupt`` and
 ``repair`` of the topic simulation apply to the CAN modules as well: call
 :meth:`CanModuleSet.sync` after such a change, or let the set notice it within
 one poll period (:data:`POLL_S`).
 
-One thread per set receives every frame and hands it to the firmwares in chain
-order, so all modules see each frame before any sees the next, the way a
+One thread per set receives every frame and hands it to the firmwares in bus
+order (parents before children), so all modules see each frame before any sees the next, the way a
 frame reaches every node of a real bus at once, and the enable line settles
 between two frames (a real line settles in microseconds, a frame takes 50 to
 135 µs).
 
 Fault injection (:class:`FaultConfig`, seeded): frame loss and corrupted data
 bytes in both directions, a duplicate uid, a silent module, a module removed
-in the middle of its blob transfer and a broken enable line.
+in the middle of its blob transfer, a broken enable output (of one connector)
+and a module that claims another parent connector than the one it hangs on.
 """
 
 from __future__ import annotations
@@ -56,7 +63,8 @@ Frame = tuple[int, bytes]
 
 
 class SimulatedEnableLine:
-    """One enable wire, from the base connector or a module's output to the next module's input.
+    """One enable wire, from the base connector or one output connector of a module to the
+    input of the module plugged into it.
 
     The base connector's line is always active: the first module is selected
     whenever it has no node id. A broken line (a fault) is still plugged in, so
@@ -106,18 +114,29 @@ class ModuleFirmware:
     :param blob: a blob to send instead of the module's (fault injection).
     :param silent: the module never transmits and never drives its output.
     :param heartbeat_period: s between heartbeats once it holds a node id.
+    :param claim_connector: report this parent connector in TOPOLOGY whatever
+        ASSIGN said (a firmware or wiring fault the controller must catch).
     """
 
     def __init__(self, module: VirtualModule, *, blob: bytes | None = None, silent: bool = False,
-                 heartbeat_period: float = 0.1) -> None:
+                 heartbeat_period: float = 0.1, claim_connector: int | None = None) -> None:
         self.module = module
         self._blob_override = blob
         self.silent = silent
         self.heartbeat_period = heartbeat_period
+        self.claim_connector = claim_connector
         self.enable_in = SimulatedEnableLine(base=True)
-        self.enable_out: SimulatedEnableLine | None = None
+        #: One line per output connector of the hardware (the record's), None where
+        #: nothing is plugged in; connector detect reads whether a line is there.
+        self.enable_outs: list[SimulatedEnableLine | None] = [None] * module.record.n_outputs
         self.node: int | None = None
+        #: Where it hangs, as the ASSIGN that gave it its node said (the enable
+        #: input is one wire: the module cannot sense it by itself).
+        self.parent_node = cp.BASE_NODE
+        self.parent_connector = 0
         self.session: int | None = None
+        #: Where the set plugged it in: (id of the parent's module or None, connector).
+        self.place: tuple[int | None, int] | None = None
         self.armed = True
         self.heartbeat_counter = 0
         self.next_heartbeat = float("inf")
@@ -154,22 +173,60 @@ class ModuleFirmware:
         return self._fingerprints[blob]
 
     @property
+    def enable_out(self) -> SimulatedEnableLine | None:
+        """The line of output connector 0 (the only one of a single-output module)."""
+        return self.enable_outs[0]
+
+    @enable_out.setter
+    def enable_out(self, line: SimulatedEnableLine | None) -> None:
+        self.enable_outs[0] = line
+
+    @property
+    def outputs(self) -> int:
+        """Output connectors of the hardware."""
+        return len(self.enable_outs)
+
+    @property
+    def occupied(self) -> int:
+        """Connector detect, bit c: something is plugged into output connector c."""
+        return sum(1 << c for c, line in enumerate(self.enable_outs) if line is not None)
+
+    @property
+    def raised(self) -> int:
+        """Bit c: enable output c is raised."""
+        return sum(1 << c for c, line in enumerate(self.enable_outs)
+                   if line is not None and line.driven)
+
+    @property
     def has_successor(self) -> bool:
-        """Connector detect: something is plugged into the output."""
-        return self.enable_out is not None
+        """Connector detect: something is plugged into some output connector."""
+        return self.occupied != 0
 
     @property
     def enable_out_level(self) -> bool:
-        return self.enable_out is not None and self.enable_out.driven
+        """Some enable output is raised."""
+        return self.raised != 0
+
+    @property
+    def reports_topology(self) -> bool:
+        """Not in the chain default place: INFO and heartbeats are followed by TOPOLOGY."""
+        if self.node is None:
+            return False
+        claimed = self.parent_connector if self.claim_connector is None else self.claim_connector
+        return self.outputs > 1 or (self.parent_node, claimed) != (self.node - 1, 0)
 
     # --- enable line -------------------------------------------------------------
     def on_enable_edge(self, level: bool) -> None:
         """The input changed: a rising edge selects the module, a falling one deselects it."""
         self.armed = level
 
-    def _drive_out(self, level: bool) -> None:
-        if self.enable_out is not None and not self.silent:
-            self.enable_out.drive(level)
+    def _drive_out(self, level: bool, connector: int | None = None) -> None:
+        """Drive output ``connector`` (None: every output)."""
+        if self.silent:
+            return
+        for c, line in enumerate(self.enable_outs):
+            if line is not None and (connector is None or c == connector):
+                line.drive(level)
 
     def boot(self, now: float) -> list[Frame]:
         """Power-up: no node id, no session; selected only by the base line or a later edge."""
@@ -207,11 +264,22 @@ class ModuleFirmware:
     def info(self) -> cp.Info:
         return cp.Info(has_successor=self.has_successor, enable_out=self.enable_out_level,
                        session=self.session or 0, length=len(self.blob),
-                       fingerprint=self.fingerprint)
+                       fingerprint=self.fingerprint, topology=self.reports_topology)
 
-    def _info_frame(self) -> Frame:
+    def topology(self) -> cp.Topology:
+        return cp.Topology(session=self.session or 0, outputs=self.outputs,
+                           occupied=self.occupied, raised=self.raised, parent=self.parent_node,
+                           parent_connector=self.parent_connector if self.claim_connector is None
+                           else self.claim_connector)
+
+    def _topology_frames(self) -> list[Frame]:
         assert self.node is not None
-        return cp.encode_info(self.node, self.info())
+        return [cp.encode_topology(self.node, self.topology())] if self.reports_topology else []
+
+    def _info_frames(self) -> list[Frame]:
+        """INFO, and TOPOLOGY right after it when the module is not in the chain default place."""
+        assert self.node is not None
+        return [cp.encode_info(self.node, self.info()), *self._topology_frames()]
 
     def _segment_frames(self, seqs: Sequence[int] | None = None) -> list[Frame]:
         assert self.node is not None
@@ -219,12 +287,13 @@ class ModuleFirmware:
         wanted = range(len(parts)) if seqs is None else [s for s in seqs if s < len(parts)]
         return [(cp.segment_id(self.node, s), parts[s]) for s in wanted]
 
-    def _take_node(self, node: int, now: float) -> list[Frame]:
+    def _take_node(self, node: int, now: float, parent: int, connector: int) -> list[Frame]:
         self.node = node
+        self.parent_node, self.parent_connector = parent, connector
         if self.session is None:
             self.session = 0
         self.next_heartbeat = now + self.heartbeat_period
-        return [self._info_frame(), *self._segment_frames()]
+        return [*self._info_frames(), *self._segment_frames()]
 
     def handle(self, can_id: int, data: bytes, now: float) -> list[Frame]:
         """React to one enumeration frame; return the frames to send, in order."""
@@ -239,17 +308,17 @@ class ModuleFirmware:
                 self._enter_session(ctrl.session)
             if ctrl.op == cp.OP_ASSIGN:
                 if self.node == ctrl.node:
-                    return [self._info_frame()]  # ASSIGN is idempotent
+                    return self._info_frames()  # ASSIGN is idempotent
                 if self.node is None and self.armed:
-                    return self._take_node(ctrl.node, now)
+                    return self._take_node(ctrl.node, now, ctrl.parent, ctrl.connector)
                 return []
             if self.node != ctrl.node:
                 return []
             if ctrl.op == cp.OP_ENABLE_NEXT:
-                self._drive_out(True)
+                self._drive_out(True, ctrl.connector)  # a connector it lacks: nothing
                 return []
             if ctrl.op == cp.OP_INFO_REQ:
-                return [self._info_frame()]
+                return self._info_frames()
             if ctrl.op == cp.OP_BLOB_REQ:
                 return self._segment_frames(cp.requested_segments(ctrl.first, ctrl.mask))
             return []
@@ -259,8 +328,9 @@ class ModuleFirmware:
             if uid != self.uid:
                 return []
             if self.node == node:
-                return [self._info_frame()]
-            return self._take_node(node, now)
+                return self._info_frames()
+            # Declared order is a chain (the fallback cannot see a tree).
+            return self._take_node(node, now, node - 1, 0)
         return []
 
     def heartbeat(self, now: float) -> Frame | None:
@@ -272,7 +342,12 @@ class ModuleFirmware:
         return cp.encode_heartbeat(self.node, cp.Heartbeat(
             has_successor=self.has_successor, enable_out=self.enable_out_level,
             session=self.session or 0, counter=self.heartbeat_counter,
-            fingerprint=self.fingerprint))
+            fingerprint=self.fingerprint, topology=self.reports_topology))
+
+    def heartbeat_frames(self, now: float) -> list[Frame]:
+        """The heartbeat, and TOPOLOGY right after it when the module reports one."""
+        hb = self.heartbeat(now)
+        return [] if hb is None else [hb, *self._topology_frames()]
 
     def feedback(self, position: float, velocity: float, effort: float) -> Frame | None:
         """The FEEDBACK frame answering a SYNC, if the module holds a node id."""
@@ -299,8 +374,11 @@ class ModuleFirmware:
 class FaultConfig:
     """Faults a :class:`CanModuleSet` injects, reproducible from ``seed``.
 
-    Positions are chain positions (0 = on the base) at the time the module's
-    firmware is created (start-up, or a hot-plug that power-cycles it).
+    Positions are indices into the set's modules in the bus order it was
+    given (0 = on the base; for a chain the chain position, for a tree the
+    index in the :class:`~modrobot_ros.assembly.Assembly`, which need not be
+    the depth-first order the controller numbers nodes in), at the time the
+    module's firmware is created (start-up, or a hot-plug that power-cycles it).
 
     :ivar loss: probability that a frame is lost, per frame sent by a module
         (lost for every receiver) and per frame received by each module.
@@ -313,11 +391,16 @@ class FaultConfig:
         a valid blob with the uid of the module at ``source``.
     :ivar silent: positions of modules that never transmit nor drive their
         enable output (dead firmware).
-    :ivar broken_enable: positions whose enable output never reaches the next
-        module (the connector detect still reports the successor).
+    :ivar broken_enable: enable outputs that never reach the module plugged
+        into them (connector detect still reports it): a position (its output
+        connector 0) or a ``(position, connector)`` pair.
     :ivar remove_during_transfer: ``(position, segments)``: the module at
-        ``position`` (>= 1), and everything after it, is unplugged once it has
-        sent ``segments`` segments of its first blob transfer.
+        ``position`` (>= 1), and everything hanging on it (for a chain:
+        everything after it), is unplugged once it has sent ``segments``
+        segments of its first blob transfer.
+    :ivar claim_connector: ``(position, connector)``: the module at ``position``
+        reports ``connector`` as its parent connector in TOPOLOGY, whatever it
+        hangs on (a firmware fault; the controller must refuse it).
     """
 
     loss: float = 0.0
@@ -325,8 +408,9 @@ class FaultConfig:
     seed: int = 0
     duplicate_uid: tuple[int, int] | None = None
     silent: frozenset[int] = frozenset()
-    broken_enable: frozenset[int] = frozenset()
+    broken_enable: frozenset = frozenset()
     remove_during_transfer: tuple[int, int] | None = None
+    claim_connector: tuple[int, int] | None = None
 
     def __post_init__(self) -> None:
         for name in ("loss", "corrupt"):
@@ -334,7 +418,20 @@ class FaultConfig:
             if not 0.0 <= value < 1.0:
                 raise ValueError(f"fault {name} (={value}) must be a probability in [0, 1)")
         object.__setattr__(self, "silent", frozenset(self.silent))
-        object.__setattr__(self, "broken_enable", frozenset(self.broken_enable))
+        broken = set()
+        for item in self.broken_enable:
+            position, connector = (item, 0) if isinstance(item, int) else tuple(item)
+            if position < 0 or not 0 <= connector < cp.MAX_OUTPUTS:
+                raise ValueError(f"broken_enable entry {item!r} must be a position >= 0 or a "
+                                 f"(position, connector 0..{cp.MAX_OUTPUTS - 1}) pair")
+            broken.add((int(position), int(connector)))
+        object.__setattr__(self, "broken_enable", frozenset(broken))
+        if self.claim_connector is not None:
+            position, connector = self.claim_connector
+            if position < 1 or not 0 <= connector < cp.MAX_OUTPUTS:
+                raise ValueError(f"claim_connector (={self.claim_connector}) needs a position >= 1 "
+                                 f"(the base module hangs on no connector) and a connector "
+                                 f"0..{cp.MAX_OUTPUTS - 1}")
         if self.duplicate_uid is not None:
             source, target = self.duplicate_uid
             if source == target or min(source, target) < 0:
@@ -356,8 +453,9 @@ class CanModuleSet:
     """The firmwares of an arm's modules on one python-can bus, run by one thread.
 
     :param modules: a :class:`SimBus` (its modules list is followed, its arm
-        gives the joint feedback), an :class:`Assembly` or module records in
-        bus order.
+        gives the joint feedback; wired as its ``assembly()`` says), an
+        :class:`Assembly` (a chain or a tree, wired as its ``parents`` and
+        ``parent_connectors`` say) or module records of a chain in bus order.
     :param interface: python-can interface (``virtual`` in tests, ``socketcan``).
     :param channel: python-can channel; on ``virtual`` a name shared with the controller.
     :param bitrate: bit/s (python-can passes it to the interface).
@@ -392,10 +490,19 @@ class CanModuleSet:
         if self.sim is None:
             records = modules.modules if isinstance(modules, Assembly) else tuple(modules)
             self._own_modules = [VirtualModule(r, codec.encode(r)) for r in records]
+            if isinstance(modules, Assembly):
+                self._own_parents = list(modules.parents)
+                self._own_connectors = list(modules.parent_connectors)
+            else:
+                self._own_parents = list(range(-1, len(records) - 1))
+                self._own_connectors = [0] * len(records)
         if state is None and self.sim is not None:
             sim = self.sim
 
             def state() -> tuple[Sequence[float], Sequence[float], Sequence[float]]:
+                if sim.arm is None:  # a SimBus without an arm: report rest
+                    zeros = [0.0] * len(sim.modules)
+                    return zeros, zeros, zeros
                 q, dq = sim.arm.measure()
                 return q, dq, sim.arm.tau_applied
         self._state = state
@@ -405,6 +512,7 @@ class CanModuleSet:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.firmwares: list[ModuleFirmware] = []
+        self._wired: tuple[list[int], list[int]] | None = None
         self._base_line = SimulatedEnableLine(base=True)
         self.error: BusError | None = None
         #: Frames by fate: sent, lost_tx, corrupted_tx, lost_rx, corrupted_rx.
@@ -426,6 +534,15 @@ class CanModuleSet:
     def _source(self) -> list[VirtualModule]:
         return list(self.sim.modules) if self.sim is not None else list(self._own_modules)
 
+    def _wiring(self, count: int) -> tuple[list[int], list[int]]:
+        """``(parents, parent_connectors)`` of the current modules, bus order."""
+        if self.sim is None:
+            return list(self._own_parents), list(self._own_connectors)
+        parents = getattr(self.sim, "parents", None)
+        if parents is None or len(parents) != count:  # a SimBus that knows chains only
+            return list(range(-1, count - 1)), [0] * count
+        return list(parents), list(self.sim.parent_connectors)
+
     def _make_firmware(self, vm: VirtualModule, position: int,
                        modules: list[VirtualModule]) -> ModuleFirmware:
         blob = None
@@ -433,47 +550,63 @@ class CanModuleSet:
         if dup is not None and dup[1] == position and dup[0] < len(modules):
             record = dataclasses.replace(vm.record, uid=modules[dup[0]].record.uid)
             blob = codec.encode(record)
+        claim = self.faults.claim_connector
         return ModuleFirmware(vm, blob=blob, silent=position in self.faults.silent,
-                              heartbeat_period=self.heartbeat_period)
+                              heartbeat_period=self.heartbeat_period,
+                              claim_connector=claim[1] if claim and claim[0] == position else None)
 
     def _sync_locked(self, now: float) -> None:
         modules = self._source()
         old = self.firmwares
-        if len(old) == len(modules) and all(fw.module is vm for fw, vm in zip(old, modules)):
+        parents, connectors = self._wiring(len(modules))
+        if len(old) == len(modules) and all(fw.module is vm for fw, vm in zip(old, modules)) \
+                and self._wired == (parents, connectors):
             return
-        had_successor = {id(fw): fw.has_successor for fw in old}
+        had_occupied = {id(fw): fw.occupied for fw in old}
+        old_fw = {id(fw.module): fw for fw in old}
         new: list[ModuleFirmware] = []
         booted: list[ModuleFirmware] = []
         for i, vm in enumerate(modules):
-            # A module stays powered only while every connector up to it is unchanged:
-            # power runs along the chain, so a change upstream power-cycles it.
-            if len(new) == i and not booted and i < len(old) and old[i].module is vm:
-                new.append(old[i])
+            p, c = parents[i], connectors[i]
+            place = (None if p < 0 else id(modules[p]), c)
+            fw = old_fw.get(id(vm))
+            # A module stays powered only while every connector from the base to it
+            # is unchanged: power runs along the tree, so a change upstream
+            # power-cycles everything hanging below it.
+            if fw is not None and fw.place == place and (p < 0 or new[p] not in booted):
+                new.append(fw)
             else:
                 fw = self._make_firmware(vm, i, modules)
                 new.append(fw)
                 booted.append(fw)
-        # Rewire: the base line into module 0, module i's output into module i + 1.
-        upstream = self._base_line
+            fw.place = place
+        # Rewire: the base line into module 0, output c of module p into each child.
+        used = [set() for _ in new]
         for i, fw in enumerate(new):
-            fw.enable_in = upstream
-            upstream.downstream = fw
-            if i + 1 < len(new):
-                if fw.enable_out is None:
-                    fw.enable_out = SimulatedEnableLine(broken=i in self.faults.broken_enable)
-                upstream = fw.enable_out
+            p, c = parents[i], connectors[i]
+            if p < 0:
+                line = self._base_line
             else:
-                fw.enable_out = None  # the output connector is empty now
+                line = new[p].enable_outs[c]
+                if line is None:
+                    line = SimulatedEnableLine(broken=(p, c) in self.faults.broken_enable)
+                    new[p].enable_outs[c] = line
+                used[p].add(c)
+            fw.enable_in = line
+            line.downstream = fw
+        for i, fw in enumerate(new):
+            for c in range(fw.outputs):
+                if c not in used[i]:
+                    fw.enable_outs[c] = None  # this output connector is empty now
         self.firmwares = new
+        self._wired = (parents, connectors)
         for fw in new:
             if fw in booted:
                 # boot() reads the input: a level already present at power-up is no edge.
                 self._send(fw, fw.boot(now))
-            elif had_successor.get(id(fw)) != fw.has_successor:
+            elif had_occupied.get(id(fw)) != fw.occupied:
                 # Connector detect changed: tell the controller at once.
-                hb = fw.heartbeat(now)
-                if hb is not None:
-                    self._send(fw, [hb])
+                self._send(fw, fw.heartbeat_frames(now))
 
     def sync(self) -> None:
         """Follow the SimBus's modules now (after unplug/plug): boot new or power-cycled
@@ -523,13 +656,22 @@ class CanModuleSet:
         self.counters["sent"] += 1
 
     def _remove_from(self, position: int) -> None:
-        """Unplug the module at ``position`` and everything after it (fault injection)."""
+        """Unplug the module at ``position`` and everything hanging on it (fault injection)."""
         self._removal_done = True
         if self.sim is not None:
+            # The SimBus unplugs its tail only: a chain loses everything from position on.
             while len(self.sim.modules) > position:
                 self.sim.unplug_tail()
         else:
-            del self._own_modules[position:]
+            gone = {position}
+            for i in range(position + 1, len(self._own_modules)):
+                if self._own_parents[i] in gone:
+                    gone.add(i)
+            keep = [i for i in range(len(self._own_modules)) if i not in gone]
+            index = {old: new for new, old in enumerate(keep)}
+            self._own_modules = [self._own_modules[i] for i in keep]
+            self._own_parents = [index.get(self._own_parents[i], -1) for i in keep]
+            self._own_connectors = [self._own_connectors[i] for i in keep]
         self._sync_locked(time.monotonic())
 
     # --- the thread -----------------------------------------------------------------------
@@ -561,9 +703,7 @@ class CanModuleSet:
                     self._dispatch(msg.arbitration_id, bytes(msg.data), now)
                 for fw in list(self.firmwares):
                     if fw.next_heartbeat <= now and fw in self.firmwares:
-                        hb = fw.heartbeat(now)
-                        if hb is not None:
-                            self._send(fw, [hb])
+                        self._send(fw, fw.heartbeat_frames(now))
 
     def _received_by(self, fw: ModuleFirmware, data: bytes) -> bytes | None:
         """What ``fw`` receives of a frame: None if lost, else the (maybe corrupted) data."""

@@ -48,14 +48,20 @@ ID_SYNC = 0x000
 ID_EFFORT_BASE = 0x080
 #: Joint feedback, module → controller: ``ID_FEEDBACK_BASE + node``.
 ID_FEEDBACK_BASE = 0x100
-#: Blob segments, module → controller: ``ID_SEGMENT_BASE + 64 * slot + seq``.
+#: Blob segments 0..63, module → controller: ``ID_SEGMENT_BASE + 64 * slot + seq``.
 ID_SEGMENT_BASE = 0x400
+#: Blob segments 64..127 (blobs longer than 512 bytes, e.g. a format-2 blob of a
+#: module with many output connectors): ``ID_SEGMENT_HIGH_BASE + 64 * slot + seq - 64``.
+ID_SEGMENT_HIGH_BASE = 0x200
 #: Address by uid (declared-order fallback), controller → modules: ``ID_ASSIGN_UID_BASE + node``.
 ID_ASSIGN_UID_BASE = 0x500
 #: INFO, module → controller, answers ASSIGN, ASSIGN_UID and INFO_REQ: ``ID_INFO_BASE + node``.
 ID_INFO_BASE = 0x580
 #: Controller commands (RESET, ASSIGN, ENABLE_NEXT, INFO_REQ, BLOB_REQ), one identifier.
 ID_CTRL = 0x600
+#: TOPOLOGY, module → controller, right after its INFO and each heartbeat when its
+#: place in the tree is not the chain default: ``ID_TOPOLOGY_BASE + node``.
+ID_TOPOLOGY_BASE = 0x680
 #: Heartbeat, module → controller: ``ID_HEARTBEAT_BASE + node``.
 ID_HEARTBEAT_BASE = 0x700
 #: BOOT, module → controller: a module without a node id has just been powered.
@@ -72,24 +78,35 @@ EFFORTS_PER_FRAME = 4
 #: Segment transfer slots: a segment id names the slot ``node % SEGMENT_SLOTS``,
 #: so that a late frame of one module cannot land in its neighbour's transfer.
 SEGMENT_SLOTS = 4
-#: Segments per slot (6 bits of sequence number): blobs up to 512 bytes.
+#: Segment identifiers per slot and identifier block (6 bits of sequence number).
 SEGMENTS_PER_SLOT = 64
+#: Segments of one blob: 64 in the ID_SEGMENT_BASE block, 64 more in the
+#: ID_SEGMENT_HIGH_BASE block, so blobs up to 1024 bytes.
+MAX_SEGMENTS = 2 * SEGMENTS_PER_SLOT
 #: Data bytes per segment (a full classic CAN frame; the sequence number is in the id).
 SEGMENT_SIZE = 8
 #: Segments one BLOB_REQ can ask for (24-bit mask).
 REQUEST_MASK_BITS = 24
-#: Longest blob a transfer can carry (64 segments of 8 bytes).
-MAX_BLOB = SEGMENTS_PER_SLOT * SEGMENT_SIZE
+#: Longest blob a transfer can carry (128 segments of 8 bytes: 1024 bytes; the
+#: largest format-2 blob, 8 output connectors, has 599).
+MAX_BLOB = MAX_SEGMENTS * SEGMENT_SIZE
+#: Output connectors a module can report (bits of the TOPOLOGY masks; records.OUTPUTS_MAX).
+MAX_OUTPUTS = 8
+#: Parent "node" of the module on the base connector.
+BASE_NODE = 0
 #: Distinct copies of one segment a controller keeps during a transfer.
 MAX_COPIES = 4
 
-#: Version of this protocol, sent in every heartbeat.
+#: Version of this protocol, sent in every heartbeat. The tree extension (ENABLE_NEXT
+#: with a connector, the long ASSIGN, TOPOLOGY, segments 64..127) keeps it at 1: it
+#: adds frame lengths and identifiers that an older module drops as unknown, and a
+#: chain of single-output modules exchanges exactly the frames it did before.
 PROTOCOL_VERSION = 1
 
 # CTRL opcodes (first data byte of an ID_CTRL frame).
 OP_RESET = 0x01        # every module: drop the node id, lower the enable output
 OP_ASSIGN = 0x02       # the selected module without node id takes it; node n re-sends INFO
-OP_ENABLE_NEXT = 0x03  # node n raises its enable output (selects its successor)
+OP_ENABLE_NEXT = 0x03  # node n raises its enable output c (selects the module plugged into c)
 OP_INFO_REQ = 0x04     # node n re-sends INFO
 OP_BLOB_REQ = 0x05     # node n sends the requested segments
 CTRL_OPS = frozenset({OP_RESET, OP_ASSIGN, OP_ENABLE_NEXT, OP_INFO_REQ, OP_BLOB_REQ})
@@ -99,12 +116,15 @@ CTRL_OPS = frozenset({OP_RESET, OP_ASSIGN, OP_ENABLE_NEXT, OP_INFO_REQ, OP_BLOB_
 #: RESET are recognised (§3.2).
 SESSION_MODULUS = 16
 
-# Flags byte of INFO and HEARTBEAT: bit 0 something is plugged into the output
-# connector (connector detect), bit 1 the enable output is raised, bits 2-3
-# reserved (0), bits 4-7 the session.
+# Flags byte of INFO and HEARTBEAT: bit 0 something is plugged into an output
+# connector (connector detect, any connector), bit 1 an enable output is raised,
+# bit 2 reserved (0), bit 3 a TOPOLOGY frame follows (the module is not in the
+# chain default place: several output connectors, or a parent other than node
+# n - 1 connector 0), bits 4-7 the session.
 FLAG_HAS_SUCCESSOR = 0x01
 FLAG_ENABLE_OUT = 0x02
-FLAG_RESERVED = 0x0C
+FLAG_RESERVED = 0x04
+FLAG_TOPOLOGY = 0x08
 FLAG_SESSION_SHIFT = 4
 
 # --- layouts (§5) ----------------------------------------------------------------
@@ -114,7 +134,15 @@ FLAG_SESSION_SHIFT = 4
 # CTRL RESET, 2 bytes + CRC-8: op (B) = OP_RESET, session (B, 0..15).
 CTRL_RESET = struct.Struct("<BB")
 # CTRL ASSIGN / ENABLE_NEXT / INFO_REQ, 3 bytes + CRC-8: op (B), node (B), session (B).
+# ENABLE_NEXT of connector 0 and ASSIGN of the chain default (parent n - 1,
+# connector 0) use this short form, so a chain's frames are those of version 1.
 CTRL_NODE = struct.Struct("<BBB")
+# CTRL ENABLE_NEXT of connector c > 0, 4 bytes + CRC-8: op (B), node (B), session (B),
+# output connector (B, 1..7).
+CTRL_ENABLE = struct.Struct("<BBBB")
+# CTRL ASSIGN, long form, 5 bytes + CRC-8: op (B), node (B), session (B), parent node
+# (B, 0 = the base), parent's output connector (B, 0..7).
+CTRL_ASSIGN_TREE = struct.Struct("<BBBBB")
 # CTRL BLOB_REQ, 7 bytes + CRC-8: op (B) = OP_BLOB_REQ, node (B), session (B),
 # first segment (B), mask (3s: 24-bit little-endian, bit k asks for segment first + k).
 CTRL_BLOB_REQ = struct.Struct("<BBBB3s")
@@ -124,6 +152,11 @@ INFO = struct.Struct("<BHI")
 # HEARTBEAT, 7 bytes + CRC-8: flags (B), counter (B, +1 per heartbeat), blob
 # fingerprint (I), protocol version (B).
 HEARTBEAT = struct.Struct("<BBIB")
+# TOPOLOGY, 6 bytes + CRC-8: session (B, 0..15), output connectors K (B, 1..8),
+# occupied (B: bit c, something is plugged into output connector c), raised (B:
+# bit c, enable output c is raised), parent node (B, 0 = the base), parent's
+# output connector (B).
+TOPOLOGY = struct.Struct("<BBBBBB")
 # ASSIGN_UID, 8 bytes, not sealed (the uid fills the frame; the blob, CRC-checked,
 # confirms it): uid (Q).
 ASSIGN_UID = struct.Struct("<Q")
@@ -236,6 +269,10 @@ class Ctrl:
     :ivar node: the addressed node (0 for RESET).
     :ivar first: BLOB_REQ only: the first segment of the mask.
     :ivar mask: BLOB_REQ only: bit k asks for segment ``first + k``.
+    :ivar connector: ENABLE_NEXT: the output connector to raise; ASSIGN: the
+        parent's output connector the new module hangs on.
+    :ivar parent: ASSIGN only: the parent's node (0 = the base); the short form
+        means ``node - 1``, the chain default.
     """
 
     op: int
@@ -243,6 +280,12 @@ class Ctrl:
     node: int = 0
     first: int = 0
     mask: int = 0
+    connector: int = 0
+    parent: int = -1
+
+    def __post_init__(self) -> None:
+        if self.op == OP_ASSIGN and self.parent < 0:
+            object.__setattr__(self, "parent", self.node - 1)
 
 
 def encode_reset(session: int) -> tuple[int, bytes]:
@@ -260,12 +303,53 @@ def encode_node_command(op: int, node: int, session: int) -> tuple[int, bytes]:
     return ID_CTRL, seal(ID_CTRL, CTRL_NODE.pack(op, node, session))
 
 
+def _check_connector(connector: int) -> None:
+    if not 0 <= connector < MAX_OUTPUTS:
+        raise ValueError(f"output connector {connector} is outside 0..{MAX_OUTPUTS - 1}")
+
+
+def encode_enable_next(node: int, session: int, connector: int = 0) -> tuple[int, bytes]:
+    """ENABLE_NEXT: ``node`` raises its enable output ``connector``.
+
+    Connector 0 gives the short (version 1) frame, so a chain's frames are unchanged.
+    """
+    if connector == 0:
+        return encode_node_command(OP_ENABLE_NEXT, node, session)
+    _check_node(node)
+    _check_session(session)
+    _check_connector(connector)
+    return ID_CTRL, seal(ID_CTRL, CTRL_ENABLE.pack(OP_ENABLE_NEXT, node, session, connector))
+
+
+def encode_assign(node: int, session: int, *, parent: int | None = None,
+                  connector: int = 0) -> tuple[int, bytes]:
+    """ASSIGN: the selected module without a node id takes ``node``; it hangs on
+    output ``connector`` of node ``parent`` (0 = the base; default ``node - 1``).
+
+    The chain default (parent ``node - 1``, connector 0) gives the short (version 1)
+    frame; any other place the long form that tells the module where it hangs.
+    """
+    parent = node - 1 if parent is None else parent
+    if parent == node - 1 and connector == 0:
+        return encode_node_command(OP_ASSIGN, node, session)
+    _check_node(node)
+    _check_session(session)
+    _check_connector(connector)
+    if not BASE_NODE <= parent < node:
+        raise ValueError(f"parent node {parent} of node {node} must be 0 (the base) .. {node - 1}:"
+                         f" nodes are assigned parent first")
+    if parent == BASE_NODE and connector != 0:
+        raise ValueError(f"the base has one connector (0), got connector {connector}")
+    return ID_CTRL, seal(ID_CTRL, CTRL_ASSIGN_TREE.pack(OP_ASSIGN, node, session, parent,
+                                                        connector))
+
+
 def encode_blob_request(node: int, session: int, first: int, mask: int) -> tuple[int, bytes]:
     """BLOB_REQ: node ``node`` sends segment ``first + k`` for every bit k of ``mask``."""
     _check_node(node)
     _check_session(session)
-    if not 0 <= first < SEGMENTS_PER_SLOT:
-        raise ValueError(f"first segment {first} is outside 0..{SEGMENTS_PER_SLOT - 1}")
+    if not 0 <= first < MAX_SEGMENTS:
+        raise ValueError(f"first segment {first} is outside 0..{MAX_SEGMENTS - 1}")
     if not 0 < mask < 1 << REQUEST_MASK_BITS:
         raise ValueError(f"segment mask {mask:#x} must be a non-zero {REQUEST_MASK_BITS}-bit value")
     payload = CTRL_BLOB_REQ.pack(OP_BLOB_REQ, node, session, first, mask.to_bytes(3, "little"))
@@ -278,12 +362,22 @@ def decode_ctrl(data: bytes | bytearray) -> Ctrl | None:
     if payload is None or not payload:
         return None
     op = payload[0]
+    first, mask, connector, parent = 0, 0, 0, -1
     if op == OP_RESET and len(payload) == CTRL_RESET.size:
         _, session = CTRL_RESET.unpack(payload)
-        node, first, mask = 0, 0, 0
+        node = 0
     elif op in (OP_ASSIGN, OP_ENABLE_NEXT, OP_INFO_REQ) and len(payload) == CTRL_NODE.size:
         _, node, session = CTRL_NODE.unpack(payload)
-        first, mask = 0, 0
+    elif op == OP_ENABLE_NEXT and len(payload) == CTRL_ENABLE.size:
+        _, node, session, connector = CTRL_ENABLE.unpack(payload)
+        if not 0 < connector < MAX_OUTPUTS:
+            return None  # connector 0 has the short form only: one frame, one meaning
+    elif op == OP_ASSIGN and len(payload) == CTRL_ASSIGN_TREE.size:
+        _, node, session, parent, connector = CTRL_ASSIGN_TREE.unpack(payload)
+        if (not BASE_NODE <= parent < node or connector >= MAX_OUTPUTS
+                or (parent == node - 1 and connector == 0)
+                or (parent == BASE_NODE and connector != 0)):
+            return None
     elif op == OP_BLOB_REQ and len(payload) == CTRL_BLOB_REQ.size:
         _, node, session, first, raw = CTRL_BLOB_REQ.unpack(payload)
         mask = int.from_bytes(raw, "little")
@@ -291,7 +385,8 @@ def decode_ctrl(data: bytes | bytearray) -> Ctrl | None:
         return None
     if session >= SESSION_MODULUS or (op != OP_RESET and not NODE_MIN <= node <= NODE_MAX):
         return None
-    return Ctrl(op=op, session=session, node=node, first=first, mask=mask)
+    return Ctrl(op=op, session=session, node=node, first=first, mask=mask, connector=connector,
+                parent=parent)
 
 
 @dataclass(frozen=True, slots=True)
@@ -303,6 +398,7 @@ class Info:
     :ivar session: the session it belongs to, 0..15.
     :ivar length: blob length, bytes.
     :ivar fingerprint: CRC-32C of the whole stored blob.
+    :ivar topology: a TOPOLOGY frame follows (the module is not in the chain default place).
     """
 
     has_successor: bool
@@ -310,12 +406,13 @@ class Info:
     session: int
     length: int
     fingerprint: int
+    topology: bool = False
 
 
-def _flags(has_successor: bool, enable_out: bool, session: int) -> int:
+def _flags(has_successor: bool, enable_out: bool, session: int, topology: bool = False) -> int:
     _check_session(session)
     return ((FLAG_HAS_SUCCESSOR if has_successor else 0) | (FLAG_ENABLE_OUT if enable_out else 0)
-            | (session << FLAG_SESSION_SHIFT))
+            | (FLAG_TOPOLOGY if topology else 0) | (session << FLAG_SESSION_SHIFT))
 
 
 def encode_info(node: int, info: Info) -> tuple[int, bytes]:
@@ -324,8 +421,8 @@ def encode_info(node: int, info: Info) -> tuple[int, bytes]:
     if not 0 < info.length <= MAX_BLOB:
         raise ValueError(f"blob length {info.length} is outside 1..{MAX_BLOB}")
     can_id = ID_INFO_BASE + node
-    payload = INFO.pack(_flags(info.has_successor, info.enable_out, info.session), info.length,
-                        info.fingerprint & 0xFFFFFFFF)
+    payload = INFO.pack(_flags(info.has_successor, info.enable_out, info.session, info.topology),
+                        info.length, info.fingerprint & 0xFFFFFFFF)
     return can_id, seal(can_id, payload)
 
 
@@ -342,7 +439,8 @@ def decode_info(can_id: int, data: bytes | bytearray) -> tuple[int, Info] | None
         return None
     return node, Info(has_successor=bool(flags & FLAG_HAS_SUCCESSOR),
                       enable_out=bool(flags & FLAG_ENABLE_OUT),
-                      session=flags >> FLAG_SESSION_SHIFT, length=length, fingerprint=fingerprint)
+                      session=flags >> FLAG_SESSION_SHIFT, length=length, fingerprint=fingerprint,
+                      topology=bool(flags & FLAG_TOPOLOGY))
 
 
 @dataclass(frozen=True, slots=True)
@@ -355,6 +453,7 @@ class Heartbeat:
     :ivar counter: +1 per heartbeat, wraps at 256.
     :ivar fingerprint: CRC-32C of the whole stored blob, now.
     :ivar version: the module's protocol version.
+    :ivar topology: as :class:`Info`: a TOPOLOGY frame follows.
     """
 
     has_successor: bool
@@ -363,13 +462,14 @@ class Heartbeat:
     counter: int
     fingerprint: int
     version: int = PROTOCOL_VERSION
+    topology: bool = False
 
 
 def encode_heartbeat(node: int, hb: Heartbeat) -> tuple[int, bytes]:
     """The heartbeat of ``node``."""
     _check_node(node)
     can_id = ID_HEARTBEAT_BASE + node
-    payload = HEARTBEAT.pack(_flags(hb.has_successor, hb.enable_out, hb.session),
+    payload = HEARTBEAT.pack(_flags(hb.has_successor, hb.enable_out, hb.session, hb.topology),
                              hb.counter & 0xFF, hb.fingerprint & 0xFFFFFFFF, hb.version)
     return can_id, seal(can_id, payload)
 
@@ -388,7 +488,78 @@ def decode_heartbeat(can_id: int, data: bytes | bytearray) -> tuple[int, Heartbe
     return node, Heartbeat(has_successor=bool(flags & FLAG_HAS_SUCCESSOR),
                            enable_out=bool(flags & FLAG_ENABLE_OUT),
                            session=flags >> FLAG_SESSION_SHIFT, counter=counter,
-                           fingerprint=fingerprint, version=version)
+                           fingerprint=fingerprint, version=version,
+                           topology=bool(flags & FLAG_TOPOLOGY))
+
+
+@dataclass(frozen=True, slots=True)
+class Topology:
+    """Where a module sits in the tree and what its output connectors see (TOPOLOGY).
+
+    :ivar session: the session it belongs to, 0..15.
+    :ivar outputs: its output connectors, 1..8 (the hardware's count).
+    :ivar occupied: bit c: something is plugged into output connector c (connector detect).
+    :ivar raised: bit c: its enable output c is raised.
+    :ivar parent: its parent's node, 0 for the base (as the long ASSIGN told it).
+    :ivar parent_connector: the parent's output connector it hangs on.
+    """
+
+    session: int
+    outputs: int
+    occupied: int
+    raised: int
+    parent: int
+    parent_connector: int
+
+    def connectors(self) -> list[int]:
+        """The occupied output connectors, ascending."""
+        return [c for c in range(MAX_OUTPUTS) if self.occupied >> c & 1]
+
+
+def encode_topology(node: int, topo: Topology) -> tuple[int, bytes]:
+    """TOPOLOGY of ``node``.
+
+    :raises ValueError: for values outside their fields (outputs 1..8, masks
+        within the outputs, a parent that is not an earlier node).
+    """
+    _check_node(node)
+    _check_session(topo.session)
+    if not 1 <= topo.outputs <= MAX_OUTPUTS:
+        raise ValueError(f"output count {topo.outputs} is outside 1..{MAX_OUTPUTS}")
+    for name in ("occupied", "raised"):
+        value = getattr(topo, name)
+        if not 0 <= value < 1 << topo.outputs:
+            raise ValueError(f"{name} mask {value:#04x} has bits beyond the {topo.outputs} "
+                             f"output connector(s)")
+    if not BASE_NODE <= topo.parent < node:
+        raise ValueError(f"parent node {topo.parent} of node {node} is outside 0..{node - 1}")
+    _check_connector(topo.parent_connector)
+    can_id = ID_TOPOLOGY_BASE + node
+    payload = TOPOLOGY.pack(topo.session, topo.outputs, topo.occupied, topo.raised, topo.parent,
+                            topo.parent_connector)
+    return can_id, seal(can_id, payload)
+
+
+def decode_topology(can_id: int, data: bytes | bytearray) -> tuple[int, Topology] | None:
+    """``(node, topology)``, or None if the frame is not a valid TOPOLOGY.
+
+    A claim of a connector beyond :data:`MAX_OUTPUTS` or of a later parent is no
+    valid frame; a claimed connector the parent's *blob* does not have is (the
+    controller reports it, naming both modules).
+    """
+    node = can_id - ID_TOPOLOGY_BASE
+    if not NODE_MIN <= node <= NODE_MAX:
+        return None
+    payload = unseal(can_id, data)
+    if payload is None or len(payload) != TOPOLOGY.size:
+        return None
+    session, outputs, occupied, raised, parent, connector = TOPOLOGY.unpack(payload)
+    if (session >= SESSION_MODULUS or not 1 <= outputs <= MAX_OUTPUTS
+            or occupied >> outputs or raised >> outputs or not BASE_NODE <= parent < node
+            or connector >= MAX_OUTPUTS):
+        return None
+    return node, Topology(session=session, outputs=outputs, occupied=occupied, raised=raised,
+                          parent=parent, parent_connector=connector)
 
 
 def encode_assign_uid(node: int, uid: int) -> tuple[int, bytes]:
@@ -428,24 +599,28 @@ def slot_of(node: int) -> int:
 
 
 def segment_id(node: int, seq: int) -> int:
-    """Identifier of segment ``seq`` of ``node``'s blob."""
-    if not 0 <= seq < SEGMENTS_PER_SLOT:
-        raise ValueError(f"segment {seq} is outside 0..{SEGMENTS_PER_SLOT - 1}")
-    return ID_SEGMENT_BASE + SEGMENTS_PER_SLOT * slot_of(node) + seq
+    """Identifier of segment ``seq`` of ``node``'s blob (0..63 from 0x400, 64..127 from 0x200)."""
+    if not 0 <= seq < MAX_SEGMENTS:
+        raise ValueError(f"segment {seq} is outside 0..{MAX_SEGMENTS - 1}")
+    block, low = divmod(seq, SEGMENTS_PER_SLOT)
+    base = ID_SEGMENT_BASE if block == 0 else ID_SEGMENT_HIGH_BASE
+    return base + SEGMENTS_PER_SLOT * slot_of(node) + low
 
 
 def parse_segment_id(can_id: int) -> tuple[int, int] | None:
     """``(slot, seq)`` of a segment identifier, or None for any other identifier."""
-    offset = can_id - ID_SEGMENT_BASE
-    if not 0 <= offset < SEGMENT_SLOTS * SEGMENTS_PER_SLOT:
-        return None
-    return divmod(offset, SEGMENTS_PER_SLOT)
+    for base, high in ((ID_SEGMENT_BASE, 0), (ID_SEGMENT_HIGH_BASE, SEGMENTS_PER_SLOT)):
+        offset = can_id - base
+        if 0 <= offset < SEGMENT_SLOTS * SEGMENTS_PER_SLOT:
+            slot, seq = divmod(offset, SEGMENTS_PER_SLOT)
+            return slot, seq + high
+    return None
 
 
 def segments(blob: bytes) -> list[bytes]:
     """The blob cut into 8-byte segments; the last one holds the rest (1..8 bytes).
 
-    :raises ValueError: for an empty blob or one longer than 512 bytes.
+    :raises ValueError: for an empty blob or one longer than :data:`MAX_BLOB` (1024) bytes.
     """
     if not 0 < len(blob) <= MAX_BLOB:
         raise ValueError(f"blob length {len(blob)} is outside 1..{MAX_BLOB}")
@@ -825,20 +1000,38 @@ def fd_bus_time_s(data_len: int, nominal_bitrate: float = 1_000_000,
     return nominal / nominal_bitrate + data / data_bitrate
 
 
-def enumeration_frame_lengths(blob_lengths: Sequence[int]) -> list[int]:
-    """Data lengths of the frames of a loss-free enable-line enumeration (§3.3).
+def enumeration_frame_lengths(blob_lengths: Sequence[int], *,
+                              parents: Sequence[int] | None = None,
+                              parent_connectors: Sequence[int] | None = None,
+                              outputs: Sequence[int] | None = None) -> list[int]:
+    """Data lengths of the frames of a loss-free enable-line enumeration (§3.3, §3.4).
 
-    RESET, then per module ASSIGN, INFO and its segments, and ENABLE_NEXT for
-    every module but the last. Used to state the protocol's frame count and
-    bus time (benchmark, documentation).
+    RESET, then per module in enumeration (depth-first) order: ENABLE_NEXT of
+    its parent's connector (not for the module on the base), ASSIGN, INFO, a
+    TOPOLOGY when the module is not in the chain default place, and its
+    segments. Used to state the protocol's frame count and bus time (benchmark,
+    documentation).
+
+    :param blob_lengths: bytes of each module's blob, in enumeration order.
+    :param parents: each module's parent index (-1 for the base; default: a chain).
+    :param parent_connectors: the parent's output connector of each module (default 0).
+    :param outputs: each module's output-connector count (default 1).
     """
+    count = len(blob_lengths)
+    parents = list(range(-1, count - 1)) if parents is None else list(parents)
+    connectors = [0] * count if parent_connectors is None else list(parent_connectors)
+    outputs = [1] * count if outputs is None else list(outputs)
     lengths = [CTRL_RESET.size + CHECK_SIZE]
     for i, length in enumerate(blob_lengths):
-        lengths.append(CTRL_NODE.size + CHECK_SIZE)           # ASSIGN
+        parent, connector = parents[i], connectors[i]
+        if parent >= 0:                                       # ENABLE_NEXT
+            lengths.append((CTRL_NODE if connector == 0 else CTRL_ENABLE).size + CHECK_SIZE)
+        chain_default = parent == i - 1 and connector == 0
+        lengths.append((CTRL_NODE if chain_default else CTRL_ASSIGN_TREE).size + CHECK_SIZE)
         lengths.append(INFO.size + CHECK_SIZE)                # INFO
+        if not chain_default or outputs[i] > 1:
+            lengths.append(TOPOLOGY.size + CHECK_SIZE)        # TOPOLOGY
         lengths += [segment_length(length, k) for k in range(segment_count(length))]
-        if i < len(blob_lengths) - 1:
-            lengths.append(CTRL_NODE.size + CHECK_SIZE)       # ENABLE_NEXT
     return lengths
 
 

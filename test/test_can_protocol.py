@@ -412,3 +412,117 @@ def test_fd_frame_estimate_by_hand() -> None:
     assert cp.fd_frame_bits(50) == cp.fd_frame_bits(64)  # padded to the next FD length
     with pytest.raises(ValueError):
         cp.fd_frame_bits(65)
+
+
+# --- the tree extension (issue 6) -------------------------------------------------------------
+
+def test_tree_ctrl_frames_byte_by_byte() -> None:
+    # Connector 0 and the chain default keep the short version-1 frames.
+    assert cp.encode_enable_next(2, 7) == cp.encode_node_command(cp.OP_ENABLE_NEXT, 2, 7)
+    assert cp.encode_assign(3, 7, parent=2) == cp.encode_node_command(cp.OP_ASSIGN, 3, 7)
+    assert cp.encode_assign(1, 7, parent=0) == cp.encode_node_command(cp.OP_ASSIGN, 1, 7)
+    # ENABLE_NEXT of connector 2 of node 5, session 9: op, node, session, connector.
+    assert cp.encode_enable_next(5, 9, 2) == (0x600, seal_by_hand(0x600, bytes([3, 5, 9, 2])))
+    # ASSIGN node 8 on connector 1 of node 3: op, node, session, parent, connector.
+    assert cp.encode_assign(8, 9, parent=3, connector=1) == (
+        0x600, seal_by_hand(0x600, bytes([2, 8, 9, 3, 1])))
+    # On connector 0 of a parent that is not node n - 1: still the long form.
+    assert cp.encode_assign(8, 9, parent=3)[1][:5] == bytes([2, 8, 9, 3, 0])
+    assert cp.decode_ctrl(cp.encode_enable_next(5, 9, 2)[1]) == cp.Ctrl(
+        cp.OP_ENABLE_NEXT, 9, 5, connector=2)
+    assert cp.decode_ctrl(cp.encode_assign(8, 9, parent=3, connector=1)[1]) == cp.Ctrl(
+        cp.OP_ASSIGN, 9, 8, connector=1, parent=3)
+    assert cp.decode_ctrl(cp.encode_assign(3, 9)[1]).parent == 2  # short form: node - 1
+
+
+@pytest.mark.parametrize("payload", [
+    bytes([3, 5, 9, 0]),        # long ENABLE_NEXT of connector 0: only the short form means that
+    bytes([3, 5, 9, 8]),        # connector beyond the 8 outputs
+    bytes([2, 8, 9, 7, 0]),     # long ASSIGN of the chain default
+    bytes([2, 8, 9, 8, 0]),     # parent not an earlier node
+    bytes([2, 8, 9, 0, 1]),     # the base has connector 0 only
+    bytes([2, 8, 9, 3, 8]),     # connector beyond the 8 outputs
+    bytes([4, 5, 9, 1]),        # INFO_REQ has no long form
+])
+def test_tree_ctrl_rejects_malformed_frames(payload: bytes) -> None:
+    assert cp.decode_ctrl(seal_by_hand(0x600, payload)) is None
+
+
+@pytest.mark.parametrize("bad", [
+    lambda: cp.encode_enable_next(1, 0, 8),
+    lambda: cp.encode_assign(3, 0, parent=3),
+    lambda: cp.encode_assign(3, 0, parent=0, connector=1),
+    lambda: cp.encode_topology(3, cp.Topology(0, 2, 0b100, 0, 1, 0)),
+    lambda: cp.encode_topology(3, cp.Topology(0, 9, 0, 0, 1, 0)),
+    lambda: cp.encode_topology(3, cp.Topology(0, 1, 0, 0, 3, 0)),
+])
+def test_tree_encoders_refuse_out_of_range_values(bad) -> None:
+    with pytest.raises(ValueError):
+        bad()
+
+
+def test_topology_and_flag_byte_by_byte() -> None:
+    topo = cp.Topology(session=6, outputs=3, occupied=0b101, raised=0b001, parent=2,
+                       parent_connector=1)
+    can_id, data = cp.encode_topology(7, topo)
+    assert can_id == 0x687
+    assert data == seal_by_hand(0x687, bytes([6, 3, 0b101, 0b001, 2, 1]))
+    assert cp.decode_topology(can_id, data) == (7, topo)
+    assert topo.connectors() == [0, 2]
+    assert cp.decode_topology(can_id, seal_by_hand(0x687, bytes([6, 2, 0b101, 0, 2, 1]))) is None
+    assert cp.decode_topology(0x680, seal_by_hand(0x680, data[:-1])) is None  # node 0
+    # INFO flag bit 3: a TOPOLOGY follows.
+    can_id, data = cp.encode_info(5, cp.Info(True, False, 3, 299, 0x11223344, topology=True))
+    assert data[0] == 0x39
+    assert cp.decode_info(can_id, data)[1].topology
+    hb = cp.Heartbeat(True, True, 3, 1, 5, topology=True)
+    assert cp.encode_heartbeat(4, hb)[1][0] == 0x3B
+    assert cp.decode_heartbeat(*cp.encode_heartbeat(4, hb)) == (4, hb)
+
+
+def test_long_blobs_use_the_second_segment_block() -> None:
+    # Segment q of node n: 0x400 + 64 (n mod 4) + q for q < 64, 0x200 + 64 (n mod 4) + q - 64.
+    assert cp.segment_id(5, 63) == 0x400 + 64 + 63
+    assert cp.segment_id(5, 64) == 0x200 + 64
+    assert cp.segment_id(6, 127) == 0x200 + 128 + 63
+    for seq in (0, 63, 64, 100, 127):
+        assert cp.parse_segment_id(cp.segment_id(7, seq)) == (3, seq)
+    with pytest.raises(ValueError):
+        cp.segment_id(1, 128)
+    # The largest blob of any build: format 2 with 8 outputs, 119 + 8 x 60 = 599 bytes.
+    assert codec.BLOB_SIZE_MAX == 599 <= cp.MAX_BLOB
+    blob = bytes(range(256)) * 2 + bytes(87)
+    parts = cp.segments(blob)
+    assert len(parts) == 75 and len(parts[-1]) == 599 - 74 * 8 == 7
+    r = cp.Reassembly(len(blob))
+    for seq, part in reversed(list(enumerate(parts))):
+        assert r.add(seq, part)
+    assert r.blob() == blob
+    assert cp.request_masks(range(60, 75)) == [(60, (1 << 15) - 1)]
+    assert cp.decode_ctrl(cp.encode_blob_request(3, 1, 100, 1)[1]).first == 100
+
+
+def test_identifier_map_of_the_tree_extension() -> None:
+    high = range(cp.ID_SEGMENT_HIGH_BASE, cp.ID_SEGMENT_HIGH_BASE + 256)
+    topology = range(cp.ID_TOPOLOGY_BASE + 1, cp.ID_TOPOLOGY_BASE + 128)
+    # Below the low segment block, above feedback (runtime frames still win).
+    assert max(range(cp.ID_FEEDBACK_BASE + 1, cp.ID_FEEDBACK_BASE + 128)) < min(high)
+    assert max(high) < cp.ID_SEGMENT_BASE
+    # Between CTRL and the heartbeats.
+    assert cp.ID_CTRL < min(topology) and max(topology) < cp.ID_HEARTBEAT_BASE
+    assert all(cp.parse_segment_id(i) is None for i in topology)
+
+
+def test_tree_enumeration_frames_by_hand() -> None:
+    # A 2-output torso (blob 239 bytes: 30 segments, the last 7 bytes), a on connector 0,
+    # c on connector 1: RESET; torso ASSIGN, INFO, TOPOLOGY, 30; ENABLE_NEXT(1, 0),
+    # short ASSIGN, INFO, 23; ENABLE_NEXT(1, 1) (5 bytes), long ASSIGN (6 bytes), INFO,
+    # TOPOLOGY (7 bytes), 23.
+    lengths = cp.enumeration_frame_lengths([239, 178, 178], parents=[-1, 0, 0],
+                                           parent_connectors=[0, 0, 1], outputs=[2, 1, 1])
+    assert len(lengths) == 1 + (3 + 30) + (3 + 23) + (4 + 23) == 87
+    assert sorted(lengths) == sorted([3, 4, 8, 7] + [8] * 29 + [7] + [4, 4, 8] + [8] * 22 + [2]
+                                     + [5, 6, 8, 7] + [8] * 22 + [2])
+    # A chain is unchanged: 26 per module.
+    assert cp.enumeration_frame_lengths([178] * 3, outputs=[1] * 3) == \
+        cp.enumeration_frame_lengths([178] * 3)
