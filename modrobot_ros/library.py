@@ -215,6 +215,19 @@ def load_assembly(path: str | os.PathLike[str]) -> Assembly:
         raise AssemblyError(f"{where}: {err}") from err
 
 
+def assembly_library(path: str | os.PathLike[str]) -> dict[str, Mapping[str, Any]]:
+    """The module library an assembly file uses (its file, list of files or inline mapping).
+
+    :raises AssemblyError: if the file or a library is missing or malformed.
+    """
+    path = Path(path)
+    where = f"assembly file {str(path)!r}"
+    data = _read_yaml(path, "assembly")
+    if not isinstance(data, Mapping) or "library" not in data:
+        raise AssemblyError(f"{where} has no 'library:' entry")
+    return _assembly_library(data["library"], path, where)
+
+
 def _assembly_library(spec: Any, path: Path, where: str) -> dict[str, Mapping[str, Any]]:
     """The library of an assembly file: a path, a list of paths, or an inline mapping."""
     if isinstance(spec, Mapping):

@@ -24,12 +24,11 @@ from modrobot_ros import codec
 from modrobot_ros.assembly import Assembly
 from modrobot_ros.discovery import Announcement
 from modrobot_ros.errors import AssemblyError
-from modrobot_ros.library import derived_uid, load_assembly, load_library, make_record
+from modrobot_ros.library import assembly_library, derived_uid, load_assembly, make_record
 from modrobot_ros.model import RobotModel
 from modrobot_ros.records import ModuleRecord
 from modrobot_ros.simulation import SimulatedArm
 from modrobot_ros.synthesis import synthesize
-from modrobot_ros.yaml_paths import library_path_of
 
 
 @dataclasses.dataclass
@@ -71,7 +70,7 @@ class SimBus:
     def from_file(cls, path: str | os.PathLike[str], **arm_options: Any) -> "SimBus":
         """Load an assembly file; its library provides the types :meth:`plug` can add."""
         assembly = load_assembly(path)
-        return cls(assembly, library=load_library(library_path_of(path)), **arm_options)
+        return cls(assembly, library=assembly_library(path), **arm_options)
 
     @property
     def nq(self) -> int:
