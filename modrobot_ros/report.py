@@ -21,7 +21,8 @@ _LAW_NAMES = {"computed_torque": "computed torque", "pd_gravity": "PD+g"}
 def _label(entry: dict) -> str:
     where = "ROS" if entry["through_ros"] else "library"
     noise = "noise" if entry["noise"] else "no noise"
-    return f"{_LAW_NAMES[entry['law']]}, {noise}, {where} {entry['rate_hz'] / 1000:g} kHz"
+    arm = f"{entry['arm']}: " if "arm" in entry else ""
+    return f"{arm}{_LAW_NAMES[entry['law']]}, {noise}, {where} {entry['rate_hz'] / 1000:g} kHz"
 
 
 def format_table(results: Sequence[dict]) -> str:
@@ -36,7 +37,8 @@ def format_table(results: Sequence[dict]) -> str:
 
 def _find(results: Sequence[dict], law: str, noise: bool, ros: bool) -> dict | None:
     for r in results:
-        if r["law"] == law and r["noise"] == noise and r["through_ros"] == ros:
+        if (r["law"] == law and r["noise"] == noise and r["through_ros"] == ros
+                and "arm" not in r):
             return r
     return None
 

@@ -17,7 +17,10 @@ reference. The runs:
 3. through ROS at 1 kHz, PD+g with the paper's Kp and a Kd the stability
    check accepts (the paper's Kd = 30 is refused; the refusal is printed);
 4. the same PD+g with the paper's noise, for the comparison with run 2;
-5. the same motion in the library with the paper's exact gains and the
+5. two [a-b-c] arms on one torso module (``config/assemblies/two_arm_torso.yaml``,
+   a tree of 7 modules), computed torque through ROS, to a 7-joint goal: the
+   same nodes, unchanged, discover the tree and control it;
+6. the Section IV motion in the library with the paper's exact gains and the
    control law evaluated at 20 kHz, as the paper's continuous-time
    simulation did, both laws, with and without noise.
 
@@ -175,13 +178,20 @@ def move(executor, recorder: Recorder, suite: Suite, positions: list[float],
     recorder.latest_reference_time = 0.0
 
 
+#: The tree run: two [a-b-c] arms on the torso module t, computed torque, a goal that
+#: turns the torso and moves the two arms differently (rad, and m for joints 4 and 7).
+TREE_LABEL = "run 5/5 two arms on one torso, computed torque"
+TREE_GOAL = (0.3, 0.4, -0.5, 0.1, -0.4, 0.6, 0.05)
+
 #: A run whose motion is interrupted (e.g. joint states stale on a loaded
 #: machine, so the controller drops to its safe state) is repeated this often.
 MAX_ATTEMPTS = 3
 
 
-def record_motion(executor, recorder: Recorder, suite: Suite, label: str, nq: int) -> bool:
-    """Home to q = 0, then record the Section IV motion; False if tracking was interrupted.
+def record_motion(executor, recorder: Recorder, suite: Suite, label: str, nq: int,
+                  goal: Sequence[float] = experiments.Q_FINAL) -> bool:
+    """Home to q = 0, then record the motion to ``goal`` (by default Section IV's);
+    False if tracking was interrupted.
 
     The arm hung under zero torque until the controller took it, so it is homed
     first and the motion starts from 0 as in the paper.
@@ -201,9 +211,9 @@ def record_motion(executor, recorder: Recorder, suite: Suite, label: str, nq: in
                suite)
     if not tracking():
         return False
-    say(f"  {label}: sending the Section IV goal q_f = {list(experiments.Q_FINAL)} in "
-        f"{experiments.T_MOTION:g} s")
-    move(executor, recorder, suite, list(experiments.Q_FINAL), experiments.T_MOTION)
+    what = "the Section IV goal" if tuple(goal) == experiments.Q_FINAL else "the goal"
+    say(f"  {label}: sending {what} q_f = {list(goal)} in {experiments.T_MOTION:g} s")
+    move(executor, recorder, suite, [float(v) for v in goal], experiments.T_MOTION)
     recorder.recording = True
 
     def recorded() -> bool:
@@ -231,8 +241,13 @@ def record_motion(executor, recorder: Recorder, suite: Suite, label: str, nq: in
 
 
 def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Sequence[float],
-            domain_id: int, log_dir: Path, tag: str) -> Run:
-    """One run through ROS: start the suite, discover, move, record 2 s."""
+            domain_id: int, log_dir: Path, tag: str, assembly: str | None = None,
+            goal: Sequence[float] = experiments.Q_FINAL) -> Run:
+    """One run through ROS: start the suite, discover, move, record 2 s.
+
+    :param assembly: the assembly file modrobot_sim plays (default: its own, the paper's arm).
+    :param goal: the joint-space goal of the recorded motion.
+    """
     sigma_n = experiments.PAPER_SIGMA_N if noise else 0.0
     sigma_u = experiments.PAPER_SIGMA_U if noise else 0.0
     params = {
@@ -240,6 +255,8 @@ def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Seque
         "controller": {"control_law": law, "kp": [float(v) for v in kp],
                        "kd": [float(v) for v in kd]},
     }
+    if assembly is not None:
+        params["sim"]["assembly"] = assembly
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     suite = Suite(domain_id, log_dir, tag, params)
@@ -254,8 +271,11 @@ def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Seque
             raise RuntimeError("no model was published within 30 s; see the logs in "
                                f"{log_dir}")
         model = recorder.model
-        say(f"  {label}: discovered {len(model.joint_names)} modules, configuration "
-            f"{model.configuration_id}, model after {time.monotonic() - t0:.1f} s")
+        shape = "a chain" if list(model.parents) == list(range(-1, len(model.parents) - 1)) \
+            else f"a tree with parents {list(model.parents)}"
+        say(f"  {label}: discovered {len(model.joint_names)} modules ({shape}; flanges "
+            f"{', '.join(model.flange_names)}), configuration {model.configuration_id}, model "
+            f"after {time.monotonic() - t0:.1f} s")
 
         def holding() -> bool:
             s = recorder.state
@@ -270,7 +290,7 @@ def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Seque
         say(f"  {label}: controller holds the arm ({recorder.state.law})")
         recorder.move_to.wait_for_service(timeout_sec=10.0)
         for attempt in range(1, MAX_ATTEMPTS + 1):
-            if record_motion(executor, recorder, suite, label, len(model.joint_names)):
+            if record_motion(executor, recorder, suite, label, len(model.joint_names), goal):
                 break
             why = recorder.state.message if recorder.state is not None else "no state"
             say(f"  {label}: the controller left tracking ({why}); attempt {attempt} of "
@@ -331,7 +351,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     # the PD+g damping and explains why the paper's Kd is refused at 1 kHz.
     from modrobot_ros.library import load_assembly
     from modrobot_ros.synthesis import synthesize
-    from modrobot_ros.yaml_paths import default_assembly_path
+    from modrobot_ros.yaml_paths import config_dir, default_assembly_path
 
     robot = RobotModel(synthesize(load_assembly(default_assembly_path())))
     q0 = np.zeros(robot.nq)
@@ -344,10 +364,10 @@ def main(argv: Sequence[str] | None = None) -> int:
     say(f"  PD+g through ROS uses Kp = 250 and Kd = {np.round(kd_pd, 3).tolist()}")
 
     runs: list[Run] = []
-    plan = [("run 1/4 computed torque", "computed_torque", False, kp, kd_paper),
-            ("run 2/4 computed torque + noise", "computed_torque", True, kp, kd_paper),
-            ("run 3/4 PD+g", "pd_gravity", False, kp, kd_pd),
-            ("run 4/4 PD+g + noise", "pd_gravity", True, kp, kd_pd)]
+    plan = [("run 1/5 computed torque", "computed_torque", False, kp, kd_paper),
+            ("run 2/5 computed torque + noise", "computed_torque", True, kp, kd_paper),
+            ("run 3/5 PD+g", "pd_gravity", False, kp, kd_pd),
+            ("run 4/5 PD+g + noise", "pd_gravity", True, kp, kd_pd)]
     try:
         for k, (label, law, noise, kp_run, kd_run) in enumerate(plan):
             runs.append(ros_run(label, law, noise=noise, kp=kp_run, kd=kd_run, domain_id=domain,
@@ -355,12 +375,21 @@ def main(argv: Sequence[str] | None = None) -> int:
             m = runs[-1].metrics()
             say(f"  {label}: max error during motion {m['max_error_motion']:.4f}, "
                 f"at 1 s {m['error_at_1s']:.4f}, at 2 s {m['error_at_2s']:.5f}")
+        say("two arms on one torso (config/assemblies/two_arm_torso.yaml): a tree of 7 modules")
+        tree = ros_run(TREE_LABEL, "computed_torque", noise=False, kp=np.full(7, experiments.PAPER_KP),
+                       kd=np.full(7, experiments.PAPER_KD), domain_id=domain, log_dir=log_dir,
+                       tag="tree", assembly=str(config_dir() / "assemblies" / "two_arm_torso.yaml"),
+                       goal=TREE_GOAL)
+        m = tree.metrics()
+        say(f"  {TREE_LABEL}: max error during motion {m['max_error_motion']:.4f}, "
+            f"at 1 s {m['error_at_1s']:.4f}, at 2 s {m['error_at_2s']:.5f}")
         if not args.skip_library:
             runs.extend(library_runs(robot))
     except RuntimeError as err:
         say(f"modrobot_demo: FAILED: {err}")
         return 1
     results = [r.metrics() for r in runs]
+    results.append(dict(tree.metrics(), arm="two_arm_torso"))
     (out / "results.json").write_text(json.dumps(results, indent=2) + "\n")
     plot_runs(runs, out / "tracking.png")
     say("")
