@@ -18,6 +18,7 @@ import numpy as np
 from modrobot_ros import codec
 from modrobot_ros.assembly import Assembly
 from modrobot_ros.errors import ModelError
+from modrobot_ros.ik import IKOptions, IKResult, IKTarget, solve_ik
 from modrobot_ros.model import RobotModel
 from modrobot_ros.synthesis import synthesize
 from modrobot_ros.urdf import to_urdf
@@ -67,16 +68,28 @@ class ServedModel:
         flanges, frames = self.robot.forward_kinematics(q_, data=data)
         return flanges[0], frames, self.robot.jacobian(q_, data=data)
 
+    def solve_ik(self, targets: Sequence[IKTarget], seed: Sequence[float],
+                 options: IKOptions) -> IKResult:
+        """Inverse kinematics on this model (:func:`modrobot_ros.ik.solve_ik`).
+
+        :param seed: the start, model joint order; empty = the solver's default.
+        :raises ModelError: for a seed of the wrong size or an unknown frame.
+        """
+        start = None if len(seed) == 0 else self._vector(seed, "seed", empty_is_zero=False)
+        return solve_ik(self.robot, targets, seed=start, options=options)
+
 
 def build_served_model(blobs: Sequence[bytes], parents: Sequence[int], *, configuration_id: str,
                        world2base: np.ndarray | None = None,
-                       gravity: np.ndarray | None = None) -> ServedModel:
+                       gravity: np.ndarray | None = None,
+                       parent_connectors: Sequence[int] | None = None) -> ServedModel:
     """Decode, validate and synthesise one discovered configuration.
 
     :param blobs: the modules' raw blobs, base first.
     :param parents: each module's parent index (-1 for the base).
+    :param parent_connectors: each module's parent output connector (all 0 when omitted).
     :raises BlobError: if a blob is malformed.
-    :raises AssemblyError: if the modules do not form a valid chain.
+    :raises AssemblyError: if the modules do not form a valid chain or tree.
     :raises ModelError: if the chain is empty.
     """
     if not blobs:
@@ -88,7 +101,8 @@ def build_served_model(blobs: Sequence[bytes], parents: Sequence[int], *, config
         kwargs["world2base"] = world2base
     if gravity is not None:
         kwargs["gravity"] = gravity
-    assembly = Assembly(modules=records, parents=tuple(parents), **kwargs)
+    assembly = Assembly(modules=records, parents=tuple(parents),
+                        parent_connectors=tuple(parent_connectors or ()), **kwargs)
     robot = RobotModel(synthesize(assembly))
     urdf = to_urdf(robot.dh)
     return ServedModel(configuration_id=configuration_id, robot=robot, urdf=urdf,

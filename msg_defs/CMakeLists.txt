@@ -22,6 +22,8 @@ rosidl_generate_interfaces(${PROJECT_NAME}
   "srv/ForwardKinematics.srv"
   "srv/MoveTo.srv"
   "srv/SimCommand.srv"
+  "srv/SolveIK.srv"
+  "srv/MoveToPose.srv"
   DEPENDENCIES builtin_interfaces std_msgs geometry_msgs
 )
 

@@ -1,10 +1,18 @@
-"""Damped least-squares IK, checked with the independent reference's forward kinematics."""
+"""IK (damped least squares, the thesis method, several frames) and `modrobot_inspect --ik`.
+
+Every solution is checked with the independent reference FK, never with the solver's own numbers.
+"""
 
 from __future__ import annotations
+
+import json
+import shutil
+import subprocess
 
 import numpy as np
 import pinocchio as pin
 import pytest
+import yaml
 
 from modrobot_ros.errors import ModelError
 from modrobot_ros.ik import IKOptions, IKTarget, solve_ik
@@ -24,7 +32,10 @@ def six_r_arm() -> Assembly:
 
 
 def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:
-    return float(np.arccos(np.clip((np.trace(r1.T @ r2) - 1) / 2, -1, 1)))
+    """The angle of r1ᵀ r2, rad; atan2 keeps small angles exact (arccos stops at ~1e-8)."""
+    r = r1.T @ r2
+    s = np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
+    return float(np.arctan2(s, (np.trace(r) - 1) / 2))
 
 
 @pytest.mark.parametrize("seed", range(20))
@@ -327,3 +338,87 @@ def test_thesis_method_reproduces_table_4_1(guess: float, iterations: int, solut
     reached = _yang_fk_mm(result.q)
     assert np.linalg.norm(reached[:3, 3] - target[:3, 3] * 1e3) < 1e-3   # mm
     assert rotation_angle(reached[:3, :3], target[:3, :3]) < 1e-6
+
+
+# --- modrobot_inspect --ik ---------------------------------------------------------
+
+def _run_inspect(*args: str) -> subprocess.CompletedProcess:
+    exe = shutil.which("modrobot_inspect")
+    assert exe is not None, "modrobot_inspect is not on PATH; source scripts/env.sh"
+    return subprocess.run([exe, *args], capture_output=True, text=True, timeout=120)
+
+
+def _rpy(r: np.ndarray) -> list[float]:
+    """URDF roll, pitch, yaw of a rotation (R = Rz(y) Ry(p) Rx(r)), away from pitch ±π/2."""
+    return [float(np.arctan2(r[2, 1], r[2, 2])), float(-np.arcsin(r[2, 0])),
+            float(np.arctan2(r[1, 0], r[0, 0]))]
+
+
+def test_inspect_ik_solves_a_file_of_targets(tmp_path) -> None:
+    paper = "config/assemblies/paper_babac.yaml"
+    ref = ReferenceArm(load_assembly(paper))
+    pose = ref.flange(np.array([0.3, 0.5, -0.4, 0.7, 0.05]))
+    other = ref.flange(np.array([-0.6, 0.9, 0.2, -0.5, 0.1]))
+    pj = ref.frames(np.array([-0.6, 0.9, 0.2, -0.5, 0.1])).world2pj[2][:3, 3]
+    spec = {
+        "options": {"tolerance": "1e-9"},   # YAML 1.1 reads this as a string
+        "targets": [
+            {"name": "pose by rpy", "position": pose[:3, 3].tolist(), "rpy": _rpy(pose[:3, :3])},
+            {"name": "pose by matrix", "position": other[:3, 3].tolist(),
+             "rotation": other[:3, :3].tolist()},
+            {"name": "position only", "position": other[:3, 3].tolist(),
+             "rpy": [0.1, 0.2, 0.3], "constrain": "position"},
+            {"name": "two frames", "seed": [-0.5, 0.8, 0.3, -0.4, 0.05], "targets": [
+                {"frame": "dh_3", "position": pj.tolist()},
+                {"frame": "flange", "rotation": other[:3, :3].tolist()}]},
+        ]}
+    path = tmp_path / "targets.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    result = _run_inspect(paper, "--ik", str(path))
+    assert result.returncode == 0, result.stderr
+    ik = json.loads(result.stdout)["ik"]
+    assert [p["name"] for p in ik] == [t["name"] for t in spec["targets"]]
+    assert all(p["success"] and p["iterations"] > 0 for p in ik), ik
+    q = [np.array(p["q"]) for p in ik]
+    for k, goal in ((0, pose), (1, other)):
+        reached = ref.flange(q[k])
+        assert np.linalg.norm(reached[:3, 3] - goal[:3, 3]) < 2e-9
+        assert rotation_angle(reached[:3, :3], goal[:3, :3]) < 1e-8
+    assert np.linalg.norm(ref.flange(q[2])[:3, 3] - other[:3, 3]) < 2e-9
+    assert ik[2]["orientation_errors"] == [None]
+    assert np.linalg.norm(ref.frames(q[3]).world2pj[2][:3, 3] - pj) < 2e-9
+    assert rotation_angle(ref.flange(q[3])[:3, :3], other[:3, :3]) < 1e-8
+
+
+def test_inspect_ik_exit_code_says_a_target_failed(tmp_path) -> None:
+    path = tmp_path / "targets.yaml"
+    path.write_text(yaml.safe_dump({"targets": [
+        {"name": "near", "position": [0.2, 0.1, 0.6]},
+        {"name": "out of reach", "position": [3.0, 0.0, 0.5]}]}))
+    result = _run_inspect("config/assemblies/paper_babac.yaml", "--ik", str(path))
+    assert result.returncode == 1
+    ik = json.loads(result.stdout)["ik"]
+    assert [p["success"] for p in ik] == [True, False]
+    assert "did not converge" in ik[1]["message"]
+    assert "IK not solved for ['out of reach']" in result.stderr
+
+
+@pytest.mark.parametrize("spec, message", [
+    # no targets, an unknown key, rpy and rotation both, a bad rotation, an unknown
+    # frame, a bad option, a seed of the wrong size
+    ({"targets": []}, "non-empty 'targets:' list"),
+    ({"targets": [{"position": [0, 0, 1], "colour": "red"}]}, "unknown keys ['colour']"),
+    ({"targets": [{"rpy": [0, 0, 0], "rotation": np.eye(3).tolist()}]}, "not both"),
+    ({"targets": [{"rotation": [[1, 0, 0], [0, 1, 0], [0, 0, 2]]}]}, "rotation matrix"),
+    ({"targets": [{"frame": "flange_9", "position": [0, 0, 1]}]}, "is not a frame"),
+    ({"options": {"max_iterations": 0}, "targets": [{"position": [0, 0, 1]}]},
+     "max_iterations"),
+    ({"targets": [{"position": [0, 0, 1], "seed": [0, 0]}]}, "seed has shape (2,)"),
+])
+def test_inspect_ik_bad_files_fail_with_message(tmp_path, spec: dict, message: str) -> None:
+    path = tmp_path / "targets.yaml"
+    path.write_text(yaml.safe_dump(spec))
+    result = _run_inspect("config/assemblies/paper_babac.yaml", "--ik", str(path))
+    assert result.returncode == 2
+    assert message in result.stderr, result.stderr
+    assert result.stdout == ""

@@ -17,7 +17,29 @@ form (``--q=-0.1,0.2``) because argparse reads ``-0.1`` as an option.
 With ``--via-blobs`` every module record goes through the binary blob first,
 so the numbers are those a controller would see after discovery (float32).
 
-Exit status 0 on success, 2 with a message on stderr for bad input.
+With ``--ik TARGETS.yaml`` the object also has ``ik``: one entry per problem
+of the file, solved with :func:`modrobot_ros.ik.solve_ik` on the synthesised
+model (name, success, q, residual in m, position and orientation errors,
+iterations, within_limits, message). The file::
+
+    options: {method: dls, tolerance: 1.0e-6}   # optional: any IKOptions field
+    seed: [0.1, 0.2, 0.3, 0.4, 0.0]             # optional default start (rad, m)
+    targets:
+      - name: front                             # optional label
+        frame: flange                           # default flange (flange_<k> on a tree)
+        position: [0.3, 0.0, 0.6]               # m, world frame
+        rpy: [0.0, 1.5708, 0.0]                 # or rotation: 3x3 rows; omit for position only
+      - name: hybrid                            # several frames solved together
+        seed: [0, 0, 0, 0, 0]
+        targets:
+          - {frame: dh_3, position: [0.1, 0.0, 0.4]}
+          - {frame: flange, rotation: [[1, 0, 0], [0, 1, 0], [0, 0, 1]]}
+
+A target constrains what it gives (position, orientation or both);
+``constrain: position`` or ``orientation`` drops the other part.
+
+Exit status 0 on success, 1 if an IK problem was not solved (the report is
+still printed), 2 with a message on stderr for bad input.
 """
 
 from __future__ import annotations
@@ -30,7 +52,7 @@ from typing import Sequence
 import numpy as np
 
 from modrobot_ros.assembly import Assembly
-from modrobot_ros.errors import ModRobotError
+from modrobot_ros.errors import ModelError, ModRobotError
 from modrobot_ros.library import load_assembly
 from modrobot_ros.model import RobotModel
 from modrobot_ros.synthesis import synthesize
@@ -90,6 +112,157 @@ def inspect_assembly(assembly: Assembly, q: Sequence[float] | None = None,
     }
 
 
+# --- --ik TARGETS.yaml ---------------------------------------------------------
+
+_IK_PROBLEM_KEYS = {"name", "frame", "position", "rpy", "rotation", "constrain", "seed",
+                    "targets"}
+_IK_TARGET_KEYS = {"frame", "position", "rpy", "rotation", "constrain"}
+
+
+def _ik_target(spec: object, where: str):
+    from modrobot_ros.frames import rpy_to_matrix
+    from modrobot_ros.ik import IKTarget
+
+    if not isinstance(spec, dict):
+        raise ModelError(f"{where} must be a mapping, got {spec!r}")
+    unknown = set(spec) - _IK_TARGET_KEYS
+    if unknown:
+        raise ModelError(f"{where}: unknown keys {sorted(unknown)}; allowed "
+                         f"{sorted(_IK_TARGET_KEYS)}")
+    if "rpy" in spec and "rotation" in spec:
+        raise ModelError(f"{where}: give rpy or rotation, not both")
+    try:
+        position = None if spec.get("position") is None else np.asarray(
+            spec["position"], dtype=np.float64)
+        rotation = None
+        if spec.get("rpy") is not None:
+            rpy = np.asarray(spec["rpy"], dtype=np.float64)
+            if rpy.shape != (3,) or not np.all(np.isfinite(rpy)):
+                raise ModelError(f"{where}: rpy (={spec['rpy']!r}) must be 3 finite numbers")
+            rotation = rpy_to_matrix(rpy)
+        elif spec.get("rotation") is not None:
+            rotation = np.asarray(spec["rotation"], dtype=np.float64)
+    except (TypeError, ValueError) as err:
+        raise ModelError(f"{where}: position, rpy and rotation must be numbers ({err})") from err
+    constrain = spec.get("constrain")
+    if constrain == "position":
+        rotation = None
+    elif constrain == "orientation":
+        position = None
+    elif constrain not in (None, "pose"):
+        raise ModelError(f"{where}: constrain (={constrain!r}) must be pose, position or "
+                         f"orientation")
+    elif constrain == "pose" and (position is None or rotation is None):
+        raise ModelError(f"{where}: constrain pose needs a position and rpy or rotation")
+    try:
+        return IKTarget(position=position, orientation=rotation,
+                        frame=str(spec.get("frame", "flange")))
+    except ModelError as err:
+        raise ModelError(f"{where}: {err}") from err
+
+
+def load_ik_problems(path: str) -> tuple[list[dict], "IKOptions"]:  # noqa: F821
+    """The problems of a ``--ik`` file: ``[{name, targets, seed}]`` and the options.
+
+    :raises ModelError: naming the file and the entry, for anything malformed.
+    """
+    import yaml
+
+    from modrobot_ros.ik import IKOptions
+
+    try:
+        with open(path, encoding="utf-8") as f:
+            data = yaml.safe_load(f)
+    except OSError as err:
+        raise ModelError(f"IK targets file {path}: {err.strerror or err}") from err
+    except yaml.YAMLError as err:
+        raise ModelError(f"IK targets file {path} is not valid YAML: {err}") from err
+    if not isinstance(data, dict) or not isinstance(data.get("targets"), list) \
+            or not data["targets"]:
+        raise ModelError(f"IK targets file {path} must be a mapping with a non-empty "
+                         f"'targets:' list")
+    unknown = set(data) - {"targets", "options", "seed"}
+    if unknown:
+        raise ModelError(f"IK targets file {path}: unknown keys {sorted(unknown)}")
+    options = data.get("options") or {}
+    if not isinstance(options, dict):
+        raise ModelError(f"IK targets file {path}: options must be a mapping")
+    options = dict(options)
+    for key in {"tolerance", "length_scale", "damping", "step_tolerance"} & set(options):
+        # YAML 1.1 reads 1e-6 (no dot) as a string.
+        try:
+            options[key] = float(options[key])
+        except (TypeError, ValueError) as err:
+            raise ModelError(f"IK targets file {path}: options.{key} (={options[key]!r}) "
+                             f"must be a number") from err
+    try:
+        if options.get("method") == "thesis":
+            kwargs = {k: v for k, v in options.items() if k != "method"}
+            if "step_tolerance" in kwargs:
+                kwargs["eps"] = kwargs.pop("step_tolerance")
+            opts = IKOptions.thesis(**kwargs)
+        else:
+            opts = IKOptions(**options)
+    except TypeError as err:
+        raise ModelError(f"IK targets file {path}: options: {err}") from err
+    except ModelError as err:
+        raise ModelError(f"IK targets file {path}: {err}") from err
+    problems = []
+    for k, entry in enumerate(data["targets"]):
+        where = f"{path}: targets[{k}]"
+        if not isinstance(entry, dict):
+            raise ModelError(f"{where} must be a mapping, got {entry!r}")
+        unknown = set(entry) - _IK_PROBLEM_KEYS
+        if unknown:
+            raise ModelError(f"{where}: unknown keys {sorted(unknown)}")
+        if "targets" in entry:
+            if not isinstance(entry["targets"], list) or not entry["targets"] or \
+                    set(entry) - {"name", "seed", "targets"}:
+                raise ModelError(f"{where}: a problem with 'targets:' takes a non-empty list "
+                                 f"of frame targets, and only name and seed beside it")
+            targets = [_ik_target(t, f"{where}.targets[{i}]")
+                       for i, t in enumerate(entry["targets"])]
+        else:
+            targets = [_ik_target({key: v for key, v in entry.items()
+                                   if key in _IK_TARGET_KEYS}, where)]
+        problems.append({"name": str(entry.get("name", f"target {k}")), "targets": targets,
+                         "seed": entry.get("seed", data.get("seed"))})
+    return problems, opts
+
+
+def solve_ik_problems(assembly: Assembly, path: str) -> list[dict]:
+    """Solve every problem of a ``--ik`` file on the assembly's model (JSON-ready).
+
+    :raises ModelError: for a malformed file, an unknown frame or a bad seed.
+    """
+    from modrobot_ros.ik import solve_ik
+
+    problems, options = load_ik_problems(path)
+    robot = RobotModel(synthesize(assembly))
+    out = []
+    for problem in problems:
+        seed = problem["seed"]
+        try:
+            result = solve_ik(robot, problem["targets"], options=options,
+                              seed=None if seed is None else np.asarray(seed, dtype=np.float64))
+        except (TypeError, ValueError) as err:
+            raise ModelError(f"{path}: problem {problem['name']!r}: {err}") from err
+
+        def finite_or_none(values):
+            return [None if v != v else v for v in values]
+
+        out.append({"name": problem["name"], "success": result.success,
+                    "q": result.q.tolist(), "residual": result.residual,
+                    "position_error": result.position_error,
+                    "orientation_error": result.orientation_error,
+                    "position_errors": finite_or_none(result.position_errors),
+                    "orientation_errors": finite_or_none(result.orientation_errors),
+                    "iterations": result.iterations, "within_limits": result.within_limits,
+                    "frames": [t.frame for t in problem["targets"]],
+                    "message": result.message})
+    return out
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(
         prog="modrobot_inspect",
@@ -101,6 +274,8 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser.add_argument("--via-blobs", action="store_true",
                         help="pass every module through its binary blob first")
     parser.add_argument("--indent", type=int, default=None, help="pretty-print with this indent")
+    parser.add_argument("--ik", default=None, metavar="TARGETS.yaml",
+                        help="also solve the IK problems of this file (exit 1 if one fails)")
     args = parser.parse_args(argv)
     try:
         vectors = [None if v is None else parse_vector(v) for v in (args.q, args.qd, args.qdd)]
@@ -111,11 +286,17 @@ def main(argv: Sequence[str] | None = None) -> int:
         if args.via_blobs:
             assembly = quantized(assembly)
         report = inspect_assembly(assembly, *vectors)
+        if args.ik is not None:
+            report["ik"] = solve_ik_problems(assembly, args.ik)
     except ModRobotError as err:
         print(f"modrobot_inspect: {err}", file=sys.stderr)
         return 2
     json.dump(report, sys.stdout, indent=args.indent)
     sys.stdout.write("\n")
+    if args.ik is not None and not all(p["success"] for p in report["ik"]):
+        failed = [p["name"] for p in report["ik"] if not p["success"]]
+        print(f"modrobot_inspect: IK not solved for {failed}", file=sys.stderr)
+        return 1
     return 0
 
 

@@ -9,7 +9,8 @@ message), synthesises the extended D-H model and its dynamics, and publishes
   robot_state_publisher expects),
 
 and logs the D-H table. It serves ``~/compute_dynamics`` (q, q̇, q̈ → τ, g, M,
-C q̇) and ``~/forward_kinematics`` (q → flange pose, D-H frames, Jacobian).
+C q̇), ``~/forward_kinematics`` (q → flange pose, D-H frames, Jacobian) and
+``~/solve_ik`` (targets on named frames → joint positions, :mod:`modrobot_ros.ik`).
 
 The base mounting and gravity are not stored in any module: they are the
 parameters ``base_xyz``, ``base_rpy`` (URDF roll-pitch-yaw) and ``gravity``.
@@ -23,8 +24,9 @@ from std_msgs.msg import String
 
 from modrobot_msgs.msg import ModuleChain
 from modrobot_msgs.msg import RobotModel as RobotModelMsg
-from modrobot_msgs.srv import ComputeDynamics, ForwardKinematics
+from modrobot_msgs.srv import ComputeDynamics, ForwardKinematics, SolveIK
 from modrobot_ros.errors import ModRobotError
+from modrobot_ros.ik import make_options, make_targets, pose_matrix
 from modrobot_ros.library import parse_base
 from modrobot_ros.model_service import ServedModel, build_served_model
 from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node
@@ -55,6 +57,7 @@ class ModelNode(Node):
         self.create_subscription(ModuleChain, "modrobot/chain", self._on_chain, LATCHED_QOS)
         self.create_service(ComputeDynamics, "~/compute_dynamics", self._on_dynamics)
         self.create_service(ForwardKinematics, "~/forward_kinematics", self._on_fk)
+        self.create_service(SolveIK, "~/solve_ik", self._on_solve_ik)
         self.get_logger().info("waiting for a chain on modrobot/chain")
 
     def _on_chain(self, msg: ModuleChain) -> None:
@@ -64,7 +67,9 @@ class ModelNode(Node):
             served = build_served_model([bytes(m.blob) for m in msg.modules],
                                         [int(m.parent) for m in msg.modules],
                                         configuration_id=msg.configuration_id,
-                                        world2base=self.world2base, gravity=self.gravity)
+                                        world2base=self.world2base, gravity=self.gravity,
+                                        parent_connectors=[int(m.parent_connector)
+                                                           for m in msg.modules])
         except ModRobotError as err:
             # Keep no model rather than a stale one: the old chain is gone.
             self.served = None
@@ -109,6 +114,39 @@ class ModelNode(Node):
         response.frame_names = [f"dh_{i}" for i in range(len(frames))]
         response.frames = [pose_from_matrix(t) for t in frames]
         response.jacobian = jacobian.reshape(-1).tolist()
+        return response
+
+
+    def _on_solve_ik(self, request: SolveIK.Request, response: SolveIK.Response):
+        served = self.served
+        if served is None:
+            response.success, response.message = False, "no model yet: no complete chain received"
+            return response
+        response.configuration_id = served.configuration_id
+        response.joint_names = served.robot.joint_names
+        try:
+            poses = [pose_matrix((p.position.x, p.position.y, p.position.z),
+                                 (p.orientation.x, p.orientation.y, p.orientation.z,
+                                  p.orientation.w), what=f"poses[{k}]")
+                     for k, p in enumerate(request.poses)]
+            targets = make_targets(list(request.frames), poses,
+                                   position_only=list(request.position_only),
+                                   orientation_only=list(request.orientation_only))
+            options = make_options(method=request.method, tolerance=request.tolerance,
+                                   max_iterations=request.max_iterations,
+                                   length_scale=request.length_scale,
+                                   step_tolerance=request.step_tolerance)
+            result = served.solve_ik(targets, request.seed, options)
+        except ModRobotError as err:
+            response.success, response.message = False, f"IK request refused: {err}"
+            return response
+        response.success, response.message = bool(result.success), result.message
+        response.positions = result.q.tolist()
+        response.residual = float(result.residual)
+        response.position_errors = list(result.position_errors)
+        response.orientation_errors = list(result.orientation_errors)
+        response.iterations = int(result.iterations)
+        response.within_limits = bool(result.within_limits)
         return response
 
 

@@ -1,0 +1,161 @@
+"""IK through ROS: modrobot_model's ``~/solve_ik`` and modrobot_controller's ``~/move_to_pose``.
+
+``~/solve_ik`` runs on the real ModelNode in-process (real rclpy, own context
+and domain): a probe publishes the paper arm's chain (the modules' blobs) on
+``modrobot/chain``, as discovery does, and calls the service. Solutions are
+checked with the independent reference model's forward kinematics of the
+blob-quantised records (what the node synthesises), never with the node's
+own numbers.
+
+``~/move_to_pose`` runs against the whole suite as separate processes
+(``modrobot_sim`` in lockstep, discovery, model, controller: the
+``Suite`` of test_suite_e2e.py): the arm is moved to a Cartesian goal and
+the pose the simulated arm really reached (its true joint states) is checked
+with the reference FK.
+"""
+
+from __future__ import annotations
+
+import math
+from pathlib import Path
+
+import numpy as np
+import pytest
+import rclpy
+from geometry_msgs.msg import Pose
+from rclpy.executors import SingleThreadedExecutor
+
+from reference_model import ReferenceArm
+from ros_helpers import spin_until
+
+from modrobot_msgs.msg import ModuleChain, ModuleDescriptor
+from modrobot_msgs.srv import SolveIK
+from modrobot_ros import codec
+from modrobot_ros.assembly import Assembly
+from modrobot_ros.library import load_assembly
+from modrobot_ros.nodes.common import LATCHED_QOS
+from modrobot_ros.nodes.conversions import pose_from_matrix
+from modrobot_ros.nodes.model import ModelNode
+
+PAPER = Path(__file__).resolve().parent.parent / "config" / "assemblies" / "paper_babac.yaml"
+#: Longest wait for discovery plus an answer, s (loopback; margin for a loaded machine).
+TIMEOUT = 20.0
+#: A configuration of the paper arm away from singularities, rad and m.
+Q_TRUE = np.array([0.3, 0.5, -0.4, 0.7, 0.05])
+
+
+def quantized_assembly() -> Assembly:
+    """The paper arm as the model node sees it: every record through its float32 blob."""
+    return Assembly.chain([codec.quantize(m) for m in load_assembly(PAPER).modules])
+
+
+def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:
+    """The angle of r1ᵀ r2, rad; atan2 keeps small angles exact (arccos stops at ~1e-8)."""
+    r = r1.T @ r2
+    s = np.linalg.norm([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]]) / 2
+    return float(np.arctan2(s, (np.trace(r) - 1) / 2))
+
+
+class ModelHarness:
+    def __init__(self, context) -> None:
+        self.executor = SingleThreadedExecutor(context=context)
+        self.model = ModelNode(context=context)
+        self.probe = rclpy.create_node("ik_probe", context=context)
+        self.chain_pub = self.probe.create_publisher(ModuleChain, "modrobot/chain", LATCHED_QOS)
+        self.client = self.probe.create_client(SolveIK, "modrobot_model/solve_ik")
+        self.executor.add_node(self.model)
+        self.executor.add_node(self.probe)
+
+    def publish_chain(self, configuration_id: str = "cfg-ik") -> None:
+        msg = ModuleChain(configuration_id=configuration_id, source="topics")
+        for k, m in enumerate(load_assembly(PAPER).modules):
+            msg.modules.append(ModuleDescriptor(uid=m.uid, type_name=m.type_name, parent=k - 1,
+                                                parent_connector=0, blob=codec.encode(m)))
+        self.chain_pub.publish(msg)
+        assert spin_until(self.executor, lambda: self.model.served is not None, TIMEOUT), \
+            "the model node did not synthesise the chain"
+
+    def call(self, request: SolveIK.Request) -> SolveIK.Response:
+        assert spin_until(self.executor, self.client.service_is_ready, TIMEOUT), "no ~/solve_ik"
+        future = self.client.call_async(request)
+        assert spin_until(self.executor, future.done, TIMEOUT), "no answer from ~/solve_ik"
+        return future.result()
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.probe.destroy_node()
+        self.model.destroy_node()
+
+
+@pytest.fixture
+def harness(ros_context):
+    h = ModelHarness(ros_context)
+    yield h
+    h.close()
+
+
+def test_solve_ik_reaches_a_pose_and_a_hybrid_target(harness: ModelHarness) -> None:
+    harness.publish_chain()
+    ref = ReferenceArm(quantized_assembly())
+    goal = ref.flange(Q_TRUE)
+    response = harness.call(SolveIK.Request(frames=["flange"], poses=[pose_from_matrix(goal)],
+                                            tolerance=1e-9))
+    assert response.success, response.message
+    assert response.configuration_id == "cfg-ik"
+    assert list(response.joint_names) == [f"joint_{k}" for k in range(1, 6)]
+    reached = ref.flange(np.array(response.positions))
+    # The Pose's quaternion carries the rotation to ~1e-16; 1e-9 m is the tolerance asked for.
+    assert np.linalg.norm(reached[:3, 3] - goal[:3, 3]) < 2e-9
+    assert rotation_angle(reached[:3, :3], goal[:3, :3]) < 1e-8
+    assert response.within_limits and response.iterations > 0
+
+    # Hybrid: the position of PJ of module 3 (frame dh_3) and the flange's
+    # orientation, with the thesis method from a nearby seed.
+    pj = ref.frames(Q_TRUE).world2pj[2]
+    response = harness.call(SolveIK.Request(
+        frames=["dh_3", ""], poses=[pose_from_matrix(pj), pose_from_matrix(goal)],
+        position_only=[True, False], orientation_only=[False, True],
+        seed=[0.2, 0.4, -0.3, 0.6, 0.0], method="thesis"))
+    assert response.success, response.message
+    q = np.array(response.positions)
+    assert np.linalg.norm(ref.frames(q).world2pj[2][:3, 3] - pj[:3, 3]) < 1e-5
+    assert rotation_angle(ref.flange(q)[:3, :3], goal[:3, :3]) < 1e-5
+    assert math.isnan(response.position_errors[1]) and math.isnan(response.orientation_errors[0])
+
+
+def _pose(xyz, quat_xyzw) -> Pose:
+    p = Pose()
+    p.position.x, p.position.y, p.position.z = (float(v) for v in xyz)
+    p.orientation.x, p.orientation.y, p.orientation.z, p.orientation.w = (
+        float(v) for v in quat_xyzw)
+    return p
+
+
+@pytest.mark.parametrize("request_fields, message", [
+    # out of reach (the arm is at most ~1.2 m long): a clear failure, not a best effort
+    (dict(frames=["flange"], poses=[_pose((3.0, 0.0, 0.5), (0, 0, 0, 1))],
+          position_only=[True]), "did not converge"),
+    # an unknown frame, a quaternion that is not a rotation, mismatched lists,
+    # a seed of the wrong size, an unknown method
+    (dict(frames=["flange_2"], poses=[_pose((0.2, 0, 0.5), (0, 0, 0, 1))]),
+     "is not a frame of the model"),
+    (dict(frames=["flange"], poses=[_pose((0.2, 0, 0.5), (0, 0, 0, 0))]), "has norm 0"),
+    (dict(frames=["flange", "dh_2"], poses=[_pose((0.2, 0, 0.5), (0, 0, 0, 1))]),
+     "poses has 1 entries for 2 target frames"),
+    (dict(frames=["flange"], poses=[_pose((0.2, 0, 0.5), (0, 0, 0, 1))], seed=[0.0, 1.0]),
+     "seed has shape (2,)"),
+    (dict(frames=["flange"], poses=[_pose((0.2, 0, 0.5), (0, 0, 0, 1))], method="newton"),
+     "method"),
+])
+def test_solve_ik_failures_are_clear_replies(harness: ModelHarness, request_fields: dict,
+                                             message: str) -> None:
+    harness.publish_chain()
+    response = harness.call(SolveIK.Request(**request_fields))
+    assert not response.success
+    assert message in response.message, response.message
+
+
+def test_solve_ik_without_a_model(harness: ModelHarness) -> None:
+    response = harness.call(SolveIK.Request(frames=["flange"],
+                                            poses=[_pose((0.2, 0, 0.5), (0, 0, 0, 1))]))
+    assert not response.success and "no model yet" in response.message
