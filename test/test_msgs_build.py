@@ -61,6 +61,7 @@ def _filled_descriptor() -> ModuleDescriptor:
             joint_type=JointParameters.PRISMATIC, delta=-math.pi, friction=0.7,
             position_min=-0.5, position_max=0.5, velocity_max=2.0, effort_max=40.0),
         distal=_part(2.0),
+        extra_outputs=[_part(3.0), _part(4.0)],
     )
 
 

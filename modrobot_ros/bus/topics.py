@@ -2,7 +2,9 @@
 
 Modules (``modrobot_sim``) answer on ``<ns>/bus/announce`` with
 ``modrobot_msgs/ModuleAnnouncement`` whenever discovery publishes
-``std_msgs/Empty`` on ``<ns>/bus/request``, and every heartbeat period. This is
+``std_msgs/Empty`` on ``<ns>/bus/request``, and every heartbeat period: its
+position in bus order, its parent's position and connector, and the output
+connectors something is plugged into (``modrobot_ros.discovery``). This is
 the only module outside ``modrobot_ros.nodes`` that imports rclpy: it needs the
 discovery node to create its publisher and subscription.
 
@@ -39,7 +41,19 @@ def announcement_from_msg(msg: ModuleAnnouncement) -> Announcement:
     """The core record of one announcement message."""
     return Announcement(uid=int(msg.uid), position=int(msg.position),
                         has_successor=bool(msg.has_successor), blob=bytes(msg.blob),
-                        parent=int(msg.parent), parent_connector=int(msg.parent_connector))
+                        parent=int(msg.parent), parent_connector=int(msg.parent_connector),
+                        connected_outputs=tuple(int(c) for c in msg.connected_outputs))
+
+
+def announcement_to_msg(ann: Announcement, stamp=None) -> ModuleAnnouncement:
+    """The message a module sends for ``ann`` (``stamp``: builtin_interfaces/Time or None)."""
+    msg = ModuleAnnouncement(uid=ann.uid, position=ann.position, parent=ann.parent,
+                             parent_connector=ann.parent_connector,
+                             has_successor=ann.has_successor,
+                             connected_outputs=list(ann.connected_outputs), blob=ann.blob)
+    if stamp is not None:
+        msg.stamp = stamp
+    return msg
 
 
 class TopicBus(ModuleBus):

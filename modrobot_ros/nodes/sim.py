@@ -223,7 +223,7 @@ class SimNode(Node):
             self._announce_pub.publish(ModuleAnnouncement(
                 stamp=stamp, uid=ann.uid, position=ann.position, parent=ann.parent,
                 parent_connector=ann.parent_connector, has_successor=ann.has_successor,
-                blob=ann.blob))
+                connected_outputs=list(ann.connected_outputs), blob=ann.blob))
 
     # --- the arm -----------------------------------------------------------
     def _on_command(self, msg: Float64MultiArray) -> None:

@@ -7,7 +7,9 @@
 #                   matches the bus; FAULT: a module failed (see message and /diagnostics).
 # configuration_id  id of the chain that matches the bus, empty unless COMPLETE.
 # modules_seen      modules currently answering.
-# message           human-readable reason, e.g. "module 0x... : bad CRC".
+# message           human-readable reason, e.g. "module 0x... at position 2: bad blob: ..." or
+#                   "module 0x... at position 0: incomplete tree: module 0x... at position 0
+#                   reports a child on connector 1 but nobody answered from there".
 
 uint8 SCANNING=0
 uint8 COMPLETE=1
