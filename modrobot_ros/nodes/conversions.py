@@ -11,8 +11,10 @@ from geometry_msgs.msg import Pose
 
 from modrobot_msgs.msg import (DHParameters, JointParameters, ModuleChain, ModuleDescriptor,
                                PartParameters, RobotModel)
+from modrobot_ros import codec
+from modrobot_ros.assembly import DEFAULT_GRAVITY, Assembly
 from modrobot_ros.discovery import Chain
-from modrobot_ros.errors import ModelError
+from modrobot_ros.errors import AssemblyError, BlobError, ModelError
 from modrobot_ros.frames import rot_z
 from modrobot_ros.records import (INERTIA_RTOL, JointParams, JointType, PartParams,
                                   inertia_from_six, inertia_to_six)
@@ -40,7 +42,7 @@ def joint_to_msg(joint: JointParams) -> JointParameters:
 
 
 def chain_to_msg(chain: Chain, stamp) -> ModuleChain:
-    """The ModuleChain message of a complete chain."""
+    """The ModuleChain message of a complete chain or tree (modules in bus order)."""
     msg = ModuleChain()
     msg.header.stamp = stamp
     msg.configuration_id = chain.configuration_id
@@ -50,8 +52,42 @@ def chain_to_msg(chain: Chain, stamp) -> ModuleChain:
             uid=m.record.uid, type_name=m.record.type_name, parent=m.parent,
             parent_connector=m.parent_connector, blob=bytes(m.blob),
             proximal=part_to_msg(m.record.proximal), joint=joint_to_msg(m.record.joint),
-            distal=part_to_msg(m.record.distal)))
+            distal=part_to_msg(m.record.distal),
+            extra_outputs=[part_to_msg(part) for part in m.record.extra_outputs]))
     return msg
+
+
+def assembly_from_chain_msg(msg: ModuleChain, *, world2base: np.ndarray | None = None,
+                            gravity=None) -> Assembly:
+    """The :class:`Assembly` (chain or tree) a ModuleChain message describes.
+
+    The records come from the raw blobs, the source of truth (the decoded
+    copies in the message are for readers); the tree from each descriptor's
+    ``parent`` and ``parent_connector``. Mounting and gravity are not on the
+    bus: pass them here.
+
+    :param msg: the chain, modules in bus order.
+    :param world2base: 4×4 pose of the first module's input frame, default identity.
+    :param gravity: gravity in the world frame, m/s², default ``[0, 0, -9.81]``.
+    :raises BlobError: if a blob does not decode (the message names the module).
+    :raises AssemblyError: if a descriptor's uid is not its blob's, or the parents and
+        connectors do not form a valid tree.
+    """
+    records = []
+    for i, d in enumerate(msg.modules):
+        try:
+            record = codec.decode(bytes(d.blob))
+        except BlobError as err:
+            raise BlobError(f"module {i} ({int(d.uid):#018x}) of configuration "
+                            f"{msg.configuration_id!r}: {err}") from err
+        if record.uid != int(d.uid):
+            raise AssemblyError(f"module {i} of configuration {msg.configuration_id!r} names uid "
+                                f"{int(d.uid):#018x} but its blob holds {record.uid_hex}")
+        records.append(record)
+    return Assembly.tree(records, [int(d.parent) for d in msg.modules],
+                         [int(d.parent_connector) for d in msg.modules],
+                         world2base=world2base,
+                         gravity=DEFAULT_GRAVITY if gravity is None else gravity)
 
 
 def model_to_msg(dh: DHModel, configuration_id: str, stamp) -> RobotModel:
@@ -193,4 +229,5 @@ def pose_from_matrix(t: np.ndarray) -> Pose:
     return pose
 
 
-__all__ = ["chain_to_msg", "model_to_msg", "model_from_msg", "pose_from_matrix", "joint_name"]
+__all__ = ["chain_to_msg", "assembly_from_chain_msg", "model_to_msg", "model_from_msg",
+           "pose_from_matrix", "joint_name"]

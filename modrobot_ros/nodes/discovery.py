@@ -4,7 +4,9 @@ Thin adapter around :class:`modrobot_ros.discovery.ChainAssembler` and a
 :class:`modrobot_ros.bus.ModuleBus` picked by the ``bus`` parameter.
 
 * ``modrobot/chain`` (modrobot_msgs/ModuleChain, transient local): published
-  only when the chain is complete and valid, and again whenever it changes.
+  only when the assembly (a chain or a tree, ``docs/trees.md``) is complete
+  and valid, and again whenever it changes; each module carries its parent's
+  index and connector.
 * ``modrobot/bus_status`` (modrobot_msgs/BusStatus, transient local): SCANNING,
   COMPLETE or FAULT, on every change. A consumer that must not act on an
   outdated chain watches this.
@@ -174,10 +176,8 @@ class DiscoveryNode(Node):
             if result.chain.configuration_id != self._published_id:
                 self._chain_pub.publish(chain_to_msg(result.chain, self.get_clock().now().to_msg()))
                 self._published_id = result.chain.configuration_id
-                types = "-".join(m.record.type_name for m in result.chain.modules)
                 self.get_logger().info(
-                    f"chain complete: [{types}], {len(result.chain.modules)} modules, "
-                    f"configuration {self._published_id}")
+                    f"{result.chain.describe()} complete, configuration {self._published_id}")
                 self._publish_diagnostics(result, force=True)
         elif result.state is BusState.FAULT or self._last_bus_error:
             self._publish_diagnostics(result)
