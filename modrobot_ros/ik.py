@@ -575,3 +575,28 @@ def pose_matrix(position: Sequence[float], quaternion_xyzw: Sequence[float], *,
                  [2 * (x * z - y * w), 2 * (y * z + x * w), 1 - 2 * (x * x + y * y)]]
     t[:3, 3] = p
     return t
+
+
+#: Options of a Cartesian point-to-point goal (modrobot_controller ``~/move_to_pose``):
+#: seeded with the current reference, which is usually close, so few restarts. The
+#: solve runs in the controller's single-threaded executor between control steps;
+#: this bounds it to 3 attempts of at most 100 iterations (bench/bench_ik.py: a
+#: seeded solve takes a median 0.4 ms; docs/PERFORMANCE.md).
+POSE_GOAL_OPTIONS = IKOptions(tolerance=1e-6, restarts=2)
+
+
+def solve_pose_goal(robot: RobotModel, world2frame: np.ndarray, *, frame: str = "",
+                    position_only: bool = False, seed: np.ndarray | None = None
+                    ) -> IKResult:
+    """Joint positions, within the limits, for a Cartesian goal of one frame.
+
+    :param world2frame: the goal pose, 4×4, world frame, m.
+    :param frame: the frame to move; ``""`` means ``flange``.
+    :param position_only: reach the position only.
+    :param seed: the start (the current reference), model joint order.
+    :return: the :class:`IKResult` (check ``success``) with :data:`POSE_GOAL_OPTIONS`.
+    :raises ModelError: on an unknown frame or a malformed pose or seed.
+    """
+    target = IKTarget.from_pose(world2frame, frame=frame or FLANGE_FRAME,
+                                constrain="position" if position_only else "pose")
+    return solve_ik(robot, target, seed=seed, options=POSE_GOAL_OPTIONS)

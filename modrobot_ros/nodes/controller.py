@@ -16,6 +16,9 @@ Subscriptions:
   time base.
 
 Service ``~/move_to`` (modrobot_msgs/MoveTo): the paper's quintic to a goal.
+Service ``~/move_to_pose`` (modrobot_msgs/MoveToPose): a Cartesian goal of a
+frame, solved by IK within the joint limits (seeded with the current
+reference), then the same quintic in joint space to the solution.
 
 With ``trigger: joint_state`` (default) it computes once per received joint
 state, at once; with ``trigger: timer`` every 1/``rate_hz`` s with the latest
@@ -60,9 +63,10 @@ from trajectory_msgs.msg import JointTrajectory
 
 from modrobot_msgs.msg import BusStatus, ControllerState
 from modrobot_msgs.msg import RobotModel as RobotModelMsg
-from modrobot_msgs.srv import MoveTo
+from modrobot_msgs.srv import MoveTo, MoveToPose
 from modrobot_ros.controller import ControllerConfig, ControllerCore, ControlOutput, Reason
 from modrobot_ros.errors import ModRobotError, ValidationError
+from modrobot_ros.ik import pose_matrix, solve_pose_goal
 from modrobot_ros.model import RobotModel
 from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node
 from modrobot_ros.nodes.conversions import model_from_msg
@@ -167,6 +171,7 @@ class ControllerNode(Node):
                                  LATCHED_QOS)
         self.create_subscription(JointTrajectory, "~/joint_trajectory", self._on_trajectory, 10)
         self.create_service(MoveTo, "~/move_to", self._on_move_to)
+        self.create_service(MoveToPose, "~/move_to_pose", self._on_move_to_pose)
         self._event_driven = self.config.trigger == "joint_state"
         # Event-driven, the timer is only the watchdog, needed at rate_hz only
         # while states are missing or stale: each joint state restarts it with
@@ -247,6 +252,41 @@ class ControllerNode(Node):
             self.get_logger().info(response.message)
         else:
             self.get_logger().warn(f"move_to rejected: {response.message}")
+        return response
+
+    def _on_move_to_pose(self, request: MoveToPose.Request, response: MoveToPose.Response):
+        robot = self.core.robot
+        if robot is None:
+            response.success, response.message = False, f"no model: {self.core.message}"
+            self.get_logger().warn(f"move_to_pose rejected: {response.message}")
+            return response
+        # The current reference (the hold position when holding) as the seed, else the
+        # measured q, both from the last step's state message (model order).
+        seed = next((np.asarray(v, dtype=np.float64) for v in (self._state.q_ref, self._state.q)
+                     if len(v) == robot.nq and np.all(np.isfinite(v))), None)
+        p, o = request.pose.position, request.pose.orientation
+        try:
+            goal = pose_matrix((p.x, p.y, p.z), (o.x, o.y, o.z, o.w), what="pose")
+            result = solve_pose_goal(robot, goal, frame=request.frame,
+                                     position_only=request.position_only, seed=seed)
+        except ModRobotError as err:
+            response.success, response.message = False, f"move_to_pose refused: {err}"
+            self.get_logger().warn(response.message)
+            return response
+        response.positions = result.q.tolist()
+        response.residual, response.iterations = float(result.residual), int(result.iterations)
+        if not result.success:
+            response.success = False
+            response.message = f"no joint goal for that pose within the limits: {result.message}"
+        else:
+            response.success, message = self.core.move_to(response.positions,
+                                                          float(request.duration))
+            response.message = (f"{message} (IK: residual {result.residual:.2g} m, "
+                                f"{result.iterations} iterations)")
+        if response.success:
+            self.get_logger().info(response.message)
+        else:
+            self.get_logger().warn(f"move_to_pose rejected: {response.message}")
         return response
 
     # --- output ------------------------------------------------------------
