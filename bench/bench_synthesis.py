@@ -6,11 +6,14 @@ Questions:
    7 modules under 5 ms; the per-module cost roughly constant)
 2. How does the numpy NE_mod compare with Pinocchio's rnea on the same
    model? (ratio, Pinocchio = 1)
+3. What does a 15-module tree (docs/trees.md) cost, from its blobs (format
+   version 2 for the modules with several outputs), next to a 15-module chain?
+   (ratio, chain = 1)
 
 Inputs come from a fixed seed; every measurement is the median of repeated
 timings after a warm-up, and the candidates are interleaved in one process so
 machine noise hits them alike. Run: ``make bench`` or
-``. scripts/env.sh && python bench/bench_synthesis.py``.
+``. scripts/env.sh && python bench/bench_synthesis.py`` (``--tree-only``: section 3 alone).
 """
 
 from __future__ import annotations
@@ -28,14 +31,18 @@ from modrobot_ros.model import RobotModel  # noqa: E402
 from modrobot_ros.model_service import build_served_model  # noqa: E402
 from modrobot_ros.synthesis import synthesize  # noqa: E402
 from _timing import median_time  # noqa: E402
-from random_modules import random_chain, random_state  # noqa: E402
+from random_modules import random_chain, random_state, random_tree  # noqa: E402
 
 SIZES = (1, 7, 25, 100)
+TREE_SIZE = 15
 REPEATS = 30
 
 
 def main() -> None:
     rng = np.random.default_rng(2026)
+    if "--tree-only" in sys.argv[1:]:
+        tree_vs_chain(np.random.default_rng(2027))
+        return
     chains = {n: random_chain(rng, n, random_mount=False) for n in SIZES}
     blobs = {n: [codec.encode(m) for m in chains[n].modules] for n in SIZES}
     parents = {n: list(chains[n].parents) for n in SIZES}
@@ -83,6 +90,46 @@ def main() -> None:
             ne_samples.append(median_time(lambda: newton_euler.rnea(robot.dh, q, dq, ddq), 20))
         t_pin, t_ne = statistics.median(pin_samples), statistics.median(ne_samples)
         print(f"{n:>8} {t_pin * 1e6:>13.2f} {t_ne * 1e6:>12.1f} {t_ne / t_pin:>13.1f}")
+
+    tree_vs_chain(np.random.default_rng(2027))
+
+
+def tree_vs_chain(rng: np.random.Generator, n: int = TREE_SIZE) -> None:
+    """Section 3: blobs -> model for an n-module tree and an n-module chain, interleaved."""
+    tree = random_tree(rng, n, random_mount=False)
+    while len(tree.leaves) < 3:  # a real tree: at least three branches
+        tree = random_tree(rng, n, random_mount=False)
+    chain = random_chain(rng, n, random_mount=False)
+    cases = {}
+    for name, asm in (("chain", chain), ("tree", tree)):
+        blobs = [codec.encode(m) for m in asm.modules]
+        cases[name] = (asm, blobs, list(asm.parents), list(asm.parent_connectors))
+    versions = sorted({codec.HEADER.unpack_from(b)[1] for b in cases["tree"][1]})
+    print(f"\n3. {n}-module tree from blobs (format versions {versions}; "
+          f"{len(tree.leaves)} leaves, {len(synthesize(tree).links)} D-H rows) vs a {n}-module "
+          f"chain")
+    print(f"{'case':>8} {'decode ms':>10} {'synth ms':>9} {'pinocchio ms':>13} {'total ms':>9} "
+          f"{'ratio':>6}")
+    samples: dict[str, dict[str, list[float]]] = {k: {"decode": [], "synth": [], "pin": [],
+                                                      "total": []} for k in cases}
+    for _ in range(5):  # interleave the two cases
+        for name, (asm, blobs, parents, connectors) in cases.items():
+            dh = synthesize(asm)
+            samples[name]["decode"].append(
+                median_time(lambda: [codec.decode(b) for b in blobs], REPEATS))
+            samples[name]["synth"].append(median_time(lambda: synthesize(asm), REPEATS))
+            samples[name]["pin"].append(median_time(lambda: RobotModel(dh), REPEATS))
+            samples[name]["total"].append(median_time(
+                lambda: build_served_model(blobs, parents, parent_connectors=connectors,
+                                           configuration_id="bench"), REPEATS))
+    medians = {name: {k: statistics.median(v) for k, v in d.items()} for name, d in samples.items()}
+    for name in cases:
+        m = medians[name]
+        print(f"{name:>8} {m['decode'] * 1e3:>10.3f} {m['synth'] * 1e3:>9.3f} "
+              f"{m['pin'] * 1e3:>13.3f} {m['total'] * 1e3:>9.3f} "
+              f"{m['total'] / medians['chain']['total']:>6.2f}")
+    print("   total = decode + validate + Assembly + synthesis + Pinocchio model + URDF "
+          "(build_served_model)")
 
 
 if __name__ == "__main__":

@@ -5,6 +5,8 @@ replayed from its seed. :func:`random_chain` controls how consecutive joint
 axes relate (skew, intersecting, parallel, antiparallel, coincident), the
 special cases of the extended D-H convention (Giusti & Althoff 2015,
 Sec. III-A), by constraining the parts on either side of each connection.
+:func:`random_tree` does the same for trees of modules with several output
+connectors (``docs/trees.md``), each connection with its own axis case.
 """
 
 from __future__ import annotations
@@ -278,3 +280,96 @@ def random_state(rng: np.random.Generator,
     dq = np.where(revolute, rng.uniform(-2.0, 2.0, n), rng.uniform(-0.5, 0.5, n))
     ddq = np.where(revolute, rng.uniform(-5.0, 5.0, n), rng.uniform(-2.0, 2.0, n))
     return q, dq, ddq
+
+
+# --------------------------------------------------------------------------- trees
+
+def random_multi_output_module(rng: np.random.Generator, n_outputs: int, *,
+                               uid: int | None = None,
+                               joint_type: JointType | None = None) -> ModuleRecord:
+    """A random valid module with ``n_outputs`` output connectors.
+
+    The extra connectors get random geometry; about a third of them carry no
+    mass (a library that puts the whole distal body into connector 0).
+    """
+    module = random_module(rng, uid=uid, joint_type=joint_type)
+    extra = tuple(random_part(rng, zero_mass=bool(rng.random() < 1 / 3))
+                  for _ in range(n_outputs - 1))
+    return dataclasses.replace(module, extra_outputs=extra)
+
+
+def _with_output(module: ModuleRecord, connector: int, part: PartParams) -> ModuleRecord:
+    """``module`` with the distal part of output ``connector`` replaced by ``part``."""
+    outputs = list(module.outputs)
+    outputs[connector] = part
+    return dataclasses.replace(module, distal=outputs[0], extra_outputs=tuple(outputs[1:]))
+
+
+def random_tree(rng: np.random.Generator, n: int, *,
+                connections: str | Sequence[str] | None = None,
+                max_outputs: int = 3, random_mount: bool = True) -> Assembly:
+    """A random tree of ``n`` valid modules, random branching, controlled axis cases.
+
+    Each module has 1 output connector (probability 1/2) or 2 to
+    ``max_outputs``. Modules are in bus order; module ``k >= 1`` hangs on a
+    free output connector of an earlier module, drawn uniformly among all
+    free ones (so trees range from chains to stars, and children sit on
+    connectors 1, 2, … as well as 0). As in :func:`random_chain`, the geometry
+    of the parent's distal part on that connector and the child's proximal
+    part is then redrawn and constrained to a :data:`CONNECTION_KINDS` entry;
+    free connectors keep their random geometry and their mass.
+
+    :param rng: the random generator (seed it to replay a case).
+    :param n: number of modules, >= 1.
+    :param connections: one kind for every connection, ``n − 1`` kinds in bus
+        order of the child, or ``None`` to draw each uniformly.
+    :param max_outputs: most output connectors per module, 1 to 8.
+    :param random_mount: random base pose and gravity direction, as in :func:`random_chain`.
+    :return: the tree.
+    :raises ValueError: on an unknown kind or a list of the wrong length.
+    """
+    if n < 1:
+        raise ValueError(f"n (={n}) must be >= 1")
+    if not 1 <= max_outputs <= 8:
+        raise ValueError(f"max_outputs (={max_outputs}) must be 1 to 8")
+    if connections is None:
+        kinds = [str(k) for k in rng.choice(CONNECTION_KINDS, size=n - 1)]
+    elif isinstance(connections, str):
+        kinds = [connections] * (n - 1)
+    else:
+        kinds = list(connections)
+    if len(kinds) != n - 1 or not set(kinds) <= set(CONNECTION_KINDS):
+        raise ValueError(f"connections (={connections!r}) must be one of {CONNECTION_KINDS} "
+                         f"or a list of {n - 1} of them")
+    modules: list[ModuleRecord] = []
+    for _ in range(n):
+        outputs = 1 if max_outputs == 1 or rng.random() < 0.5 else int(
+            rng.integers(2, max_outputs + 1))
+        module = random_multi_output_module(rng, outputs)
+        while any(m.uid == module.uid for m in modules):
+            module = random_multi_output_module(rng, outputs)
+        modules.append(module)
+    parents, connectors = [-1], [0]
+    for k in range(1, n):
+        taken = set(zip(parents, connectors))
+        free = [(p, c) for p in range(k) for c in range(modules[p].n_outputs)
+                if (p, c) not in taken]
+        p, c = free[int(rng.integers(len(free)))]
+        parents.append(p)
+        connectors.append(c)
+        kind = kinds[k - 1]
+        for _ in range(10_000):
+            d, q = _random_geometry(rng), _random_geometry(rng)
+            _constrain(rng, kind, d, q)
+            distal = dataclasses.replace(modules[p].outputs[c], **d)
+            proximal = dataclasses.replace(modules[k].proximal, **q)
+            if _acceptable(kind, distal, proximal):
+                break
+        else:  # pragma: no cover - the margins reject a small fraction only
+            raise RuntimeError(f"could not draw a {kind!r} connection")
+        modules[p] = _with_output(modules[p], c, distal)
+        modules[k] = dataclasses.replace(modules[k], proximal=proximal)
+    if random_mount:
+        return Assembly.tree(modules, parents, connectors, world2base=random_world2base(rng),
+                             gravity=random_gravity(rng))
+    return Assembly.tree(modules, parents, connectors)

@@ -10,7 +10,11 @@ neither, and imports none of them. It composes each module's raw transforms
                 · J(q)                                        (pj2joint)
                 · Tz(-pdl) Tx(adl) Rx(αdl) Tz(ndl) Rz(δdl)    (joint2out)
     J(q) = Rz(δj + q) revolute,   Rz(δj) Tz(q) prismatic
-    world2flange = world2base · T_1(q_1) · T_2(q_2) ··· T_N(q_N)
+    world2flange = world2base · T_1(q_1) · T_2(q_2) ··· T_N(q_N)     (a chain)
+
+For a tree (``docs/trees.md``) module k's input frame is the output connector
+``parent_connectors[k]`` of module ``parents[k]``, each module having one
+distal transform per output connector, and each leaf has a flange.
 
 and obtains the dynamics from the Lagrangian in its Jacobian form (Siciliano
 et al. 2009, Sec. 7.1-7.2, the paper's [12])::
@@ -43,12 +47,14 @@ Frames (all 4×4 homogeneous transforms, ``parent2child`` is the pose of
   These are the frames returned by :meth:`ReferenceArm.joint_frames`; they
   equal Pinocchio's ``data.oMi[k + 1]`` of :meth:`ReferenceArm.pinocchio_model`.
 * ``out_k``: output connector frame of module k (= ``in_{k+1}``); the flange
-  is ``out_{N-1}``.
+  is ``out_{N-1}``. In a tree ``out_{k,c}`` is connector c of module k, and
+  every leaf's ``out_{k,0}`` is a flange.
 
 Bodies (notes, "Module geometry"): the proximal part of module 0 is fixed to
 the base; body k (k = 0 … N−1) is the distal part of module k plus the
 proximal part of module k+1, both described in ``out_k``, and is moved by
-joint k. Part inertias are about the connector-frame origin (Table III values
+joint k (in a tree: all distal parts of module k, one per output connector,
+plus the proximal parts of its children). Part inertias are about the connector-frame origin (Table III values
 are solid cylinders about their ends); Steiner's theorem moves them to the
 centre of mass.
 
@@ -168,40 +174,51 @@ class Body:
 
 @dataclass(frozen=True)
 class ChainFrames:
-    """World poses of every frame of the chain at one configuration (4×4 each).
+    """World poses of every frame of the assembly at one configuration (4×4 each).
 
     :ivar world2in: input connector frame of each module.
-    :ivar world2pj: frame at PJ_k before the joint motion (fixed to body k−1).
+    :ivar world2pj: frame at PJ_k before the joint motion (fixed to the parent's body).
     :ivar world2joint: frame at PJ_k after J(q_k) (moves with body k).
-    :ivar world2out: output connector frame of each module.
+    :ivar world2out: output connector 0 frame of each module.
+    :ivar world2outs: per module, the frames of all its output connectors
+        (``world2outs[k][0] is world2out[k]``).
     """
 
     world2in: tuple[np.ndarray, ...]
     world2pj: tuple[np.ndarray, ...]
     world2joint: tuple[np.ndarray, ...]
     world2out: tuple[np.ndarray, ...]
+    world2outs: tuple[tuple[np.ndarray, ...], ...] = ()
 
 
 class ReferenceArm:
-    """Kinematics and dynamics of a serial modular arm from first principles.
+    """Kinematics and dynamics of a modular arm (a chain or a tree) from first principles.
 
     Everything is recomputed from ``q`` (and ``dq``) on each call; nothing is
     cached but the constant per-module transforms and body data. The cost is
     O(N²) small numpy operations per call, which is slow next to a recursive
     algorithm but fine for tests of up to a few dozen modules.
 
-    :param assembly: a serial chain (``assembly.is_chain``).
-    :raises NotImplementedError: if the assembly is not a serial chain.
+    Trees (``docs/trees.md``): module k's input frame is output connector
+    ``parent_connectors[k]`` of module ``parents[k]``; body k is the union of
+    *all* distal parts of module k (one per output connector, in that
+    connector's frame) and the proximal parts of the modules plugged into
+    them. A point fixed to body k moves with the joints on the path from the
+    base to module k (its ancestors), which is all the Jacobians need.
+
+    :param assembly: the modules, parents and connectors, base pose and gravity.
     """
 
     def __init__(self, assembly: Assembly) -> None:
-        if not assembly.is_chain:
-            raise NotImplementedError(
-                f"ReferenceArm handles serial chains only; parents={assembly.parents}")
         self.assembly = assembly
         modules = assembly.modules
         #: Number of joints (= modules) N.
         self.n = len(modules)
+        #: Parent module of each module (-1 for module 0) and its output connector.
+        self.parents = tuple(assembly.parents)
+        self.connectors = tuple(assembly.parent_connectors)
+        #: Modules nothing hangs on, in bus order: one flange each (output connector 0).
+        self.leaves = tuple(k for k in range(self.n) if k not in set(self.parents))
         #: True where joint k is revolute, shape (N,).
         self.revolute = np.array(
             [m.joint.joint_type is JointType.REVOLUTE for m in modules], dtype=bool)
@@ -210,23 +227,44 @@ class ReferenceArm:
         self.world2base = np.array(assembly.world2base)
         #: Gravity g₀ in the world frame, m/s².
         self.g0 = np.array(assembly.gravity)
+        #: ancestors[b, k]: joint k moves body b (k is b or on the path from the base to b).
+        self.ancestors = np.zeros((self.n, self.n), dtype=bool)
+        for b in range(self.n):
+            k = b
+            while k >= 0:
+                self.ancestors[b, k] = True
+                k = self.parents[k]
         self._in2pj = [proximal_transform(m.proximal) for m in modules]
-        self._joint2out = [distal_transform(m.distal) for m in modules]
-        # Body k in out_k: distal part of module k, proximal part of module k+1.
-        # Both parts' tensors are about the same origin (out_k = in_{k+1}), so
-        # they add before the single Steiner step to the body's centre of mass.
+        self._joint2outs = [[distal_transform(part) for part in m.outputs] for m in modules]
+        self._joint2out = [outs[0] for outs in self._joint2outs]
+        # Body k, described in joint_k's frame: every distal part of module k in
+        # its connector frame, and every child's proximal part in the frame of
+        # the connector it is plugged into (the two frames coincide).
+        self._body_parts = [
+            [(self._joint2outs[k][c], part) for c, part in enumerate(modules[k].outputs)]
+            + [(self._joint2outs[k][c], modules[child].proximal)
+               for child, (p, c) in enumerate(zip(self.parents, self.connectors)) if p == k]
+            for k in range(self.n)]
         self._body_mass = np.zeros(self.n)
-        self._body_com_out = np.zeros((self.n, 3))
-        self._body_inertia_out = np.zeros((self.n, 3, 3))
+        self._body_com_joint = np.zeros((self.n, 3))
+        self._body_inertia_joint = np.zeros((self.n, 3, 3))
         for k in range(self.n):
-            parts = [modules[k].distal] + ([modules[k + 1].proximal] if k + 1 < self.n else [])
-            mass = sum(part.mass for part in parts)
-            if mass > 0.0:
-                com = sum(part.mass * part.com for part in parts) / mass
-                inertia_origin = sum(part.inertia for part in parts)
-                self._body_mass[k] = mass
-                self._body_com_out[k] = com
-                self._body_inertia_out[k] = inertia_about_com(mass, com, inertia_origin)
+            mass = sum(part.mass for _, part in self._body_parts[k])
+            if mass == 0.0:
+                continue
+            coms = [t[:3, :3] @ part.com + t[:3, 3] for t, part in self._body_parts[k]]
+            com = sum(part.mass * c for (_, part), c in zip(self._body_parts[k], coms)) / mass
+            inertia = np.zeros((3, 3))
+            for (t, part), c in zip(self._body_parts[k], coms):
+                # Steiner to the part's own centre of mass in its connector frame,
+                # rotate into joint_k's axes, then Steiner out to the body's.
+                r = t[:3, :3]
+                i_c = r @ inertia_about_com(part.mass, part.com, part.inertia) @ r.T
+                d = c - com
+                inertia += i_c + part.mass * (float(d @ d) * np.eye(3) - np.outer(d, d))
+            self._body_mass[k] = mass
+            self._body_com_joint[k] = com
+            self._body_inertia_joint[k] = inertia
 
     # ------------------------------------------------------------------ kinematics
 
@@ -238,21 +276,21 @@ class ReferenceArm:
         return arr
 
     def frames(self, q: Sequence[float]) -> ChainFrames:
-        """World poses of all the chain's frames (see the module docstring).
+        """World poses of all the assembly's frames (see the module docstring).
 
         :param q: joint positions, shape (N,), rad or m.
         :return: the frames.
         """
         q = self._check("q", q)
-        world2in, world2pj, world2joint, world2out = [], [], [], []
-        world2current = self.world2base
+        world2in, world2pj, world2joint, world2outs = [], [], [], []
         for k, module in enumerate(self.assembly.modules):
-            world2in.append(world2current)
+            p = self.parents[k]
+            world2in.append(self.world2base if p < 0 else world2outs[p][self.connectors[k]])
             world2pj.append(world2in[k] @ self._in2pj[k])
             world2joint.append(world2pj[k] @ joint_transform(module.joint, q[k]))
-            world2out.append(world2joint[k] @ self._joint2out[k])
-            world2current = world2out[k]
-        return ChainFrames(tuple(world2in), tuple(world2pj), tuple(world2joint), tuple(world2out))
+            world2outs.append(tuple(world2joint[k] @ t for t in self._joint2outs[k]))
+        return ChainFrames(tuple(world2in), tuple(world2pj), tuple(world2joint),
+                           tuple(outs[0] for outs in world2outs), tuple(world2outs))
 
     def joint_frames(self, q: Sequence[float]) -> list[np.ndarray]:
         """World poses ``world2joint_k`` of the N joint frames.
@@ -271,12 +309,26 @@ class ReferenceArm:
         return list(self.frames(q).world2in)
 
     def module_output_frames(self, q: Sequence[float]) -> list[np.ndarray]:
-        """World poses ``world2out_k`` of the N modules' output connector frames."""
+        """World poses ``world2out_k`` of the N modules' output connector 0 frames."""
         return list(self.frames(q).world2out)
 
-    def flange(self, q: Sequence[float]) -> np.ndarray:
-        """World pose ``world2flange`` of the flange (output frame of module N−1)."""
-        return self.frames(q).world2out[-1]
+    def free_connector_frames(self, q: Sequence[float]) -> list[tuple[int, int, np.ndarray]]:
+        """``(module, connector, world2out)`` of every output connector nothing is
+        plugged into, in bus order of the module and then connector order."""
+        taken = set(zip(self.parents, self.connectors))
+        outs = self.frames(q).world2outs
+        return [(k, c, t) for k in range(self.n) for c, t in enumerate(outs[k])
+                if (k, c) not in taken]
+
+    def flanges(self, q: Sequence[float]) -> list[np.ndarray]:
+        """World poses of the flanges: output connector 0 of each leaf, in :attr:`leaves` order."""
+        outs = self.frames(q).world2out
+        return [outs[k] for k in self.leaves]
+
+    def flange(self, q: Sequence[float], leaf: int | None = None) -> np.ndarray:
+        """World pose ``world2flange`` of a leaf's flange (default: the first leaf;
+        for a chain the output frame of module N−1)."""
+        return self.frames(q).world2out[self.leaves[0] if leaf is None else leaf]
 
     def joint_axes(self, q: Sequence[float]) -> tuple[np.ndarray, np.ndarray]:
         """Points and unit directions of the joint axes in the world frame.
@@ -289,8 +341,8 @@ class ReferenceArm:
 
     @staticmethod
     def _axes(frames: ChainFrames) -> tuple[np.ndarray, np.ndarray]:
-        # The pj frame is fixed to the body before joint k, which is what the
-        # derivative rules ż_k = ω_{k-1} × z_k and ȯ_k = v_{k-1}(o_k) assume.
+        # The pj frame is fixed to the parent's body, which is what the
+        # derivative rules ż_k = ω_{parent} × z_k and ȯ_k = v_{parent}(o_k) assume.
         o = np.array([t[:3, 3] for t in frames.world2pj]).T
         z = np.array([t[:3, 2] for t in frames.world2pj]).T
         return o, z
@@ -298,26 +350,27 @@ class ReferenceArm:
     def _point_jacobian(self, point: np.ndarray, k: int, o: np.ndarray,
                         z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Linear and angular Jacobians (3×N each) of a point fixed to body k."""
-        jv = np.zeros((3, self.n))
-        jw = np.zeros((3, self.n))
-        rev = self.revolute[:k + 1]
-        lever = np.cross(z[:, :k + 1].T, (point[:, None] - o[:, :k + 1]).T).T
-        jv[:, :k + 1] = np.where(rev, lever, z[:, :k + 1])
-        jw[:, :k + 1] = np.where(rev, z[:, :k + 1], 0.0)
+        moved = self.ancestors[k]
+        lever = np.cross(z.T, (point[:, None] - o).T).T
+        jv = np.where(moved & self.revolute, lever, np.where(moved, z, 0.0))
+        jw = np.where(moved & self.revolute, z, 0.0)
         return jv, jw
 
-    def jacobian(self, q: Sequence[float]) -> np.ndarray:
-        """Geometric Jacobian of the flange origin in the world frame.
+    def jacobian(self, q: Sequence[float], leaf: int | None = None) -> np.ndarray:
+        """Geometric Jacobian of a flange origin in the world frame.
 
-        Column k is ``[z_k × (p − o_k); z_k]`` for a revolute joint and
-        ``[z_k; 0]`` for a prismatic one, with p the flange origin.
+        Column k is ``[z_k × (p − o_k); z_k]`` for a revolute joint on the path
+        to the leaf, ``[z_k; 0]`` for a prismatic one and zero for any other,
+        with p the flange origin.
 
         :param q: joint positions, shape (N,).
+        :param leaf: module index of the leaf (default: the first leaf).
         :return: 6×N, rows ``[v; ω]`` (linear first), m/s and rad/s per unit dq.
         """
+        leaf = self.leaves[0] if leaf is None else leaf
         frames = self.frames(q)
         o, z = self._axes(frames)
-        jv, jw = self._point_jacobian(frames.world2out[-1][:3, 3], self.n - 1, o, z)
+        jv, jw = self._point_jacobian(frames.world2out[leaf][:3, 3], leaf, o, z)
         return np.vstack([jv, jw])
 
     # ------------------------------------------------------------------ bodies
@@ -325,11 +378,11 @@ class ReferenceArm:
     def _bodies(self, frames: ChainFrames) -> list[Body]:
         bodies = []
         for k in range(self.n):
-            world2out = frames.world2out[k]
-            r = world2out[:3, :3]
+            world2joint = frames.world2joint[k]
+            r = world2joint[:3, :3]
             bodies.append(Body(joint=k, mass=float(self._body_mass[k]),
-                               com=r @ self._body_com_out[k] + world2out[:3, 3],
-                               inertia=r @ self._body_inertia_out[k] @ r.T))
+                               com=r @ self._body_com_joint[k] + world2joint[:3, 3],
+                               inertia=r @ self._body_inertia_joint[k] @ r.T))
         return bodies
 
     def bodies(self, q: Sequence[float]) -> list[Body]:
@@ -358,12 +411,12 @@ class ReferenceArm:
                        dq: Sequence[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         """M(q), c(q, dq) = C(q, dq) dq and g(q) from one kinematic pass.
 
-        J̇ is analytic. With ω_b the angular velocity of body b (ω_{−1} = 0
-        for the base) and v_b(p) the velocity of a point p fixed to body b:
-        the axis z_k and point o_k = PJ_k are fixed to body k−1, so
-        ż_k = ω_{k−1} × z_k and ȯ_k = v_{k−1}(o_k); then for a centre of mass
-        p of body b ≥ k, d/dt[z_k × (p − o_k)] = ż_k × (p − o_k) + z_k × (ṗ − ȯ_k)
-        (revolute), d/dt z_k = ż_k (prismatic).
+        J̇ is analytic. With ω_b the angular velocity of body b (ω = 0 for the
+        base) and v_b(p) the velocity of a point p fixed to body b: the axis z_k
+        and point o_k = PJ_k are fixed to the parent body π(k), so
+        ż_k = ω_{π(k)} × z_k and ȯ_k = v_{π(k)}(o_k); then for a centre of mass
+        p of a body b that joint k moves, d/dt[z_k × (p − o_k)] = ż_k × (p − o_k)
+        + z_k × (ṗ − ȯ_k) (revolute), d/dt z_k = ż_k (prismatic).
 
         :param q: joint positions, shape (N,), rad or m.
         :param dq: joint velocities, shape (N,), rad/s or m/s.
@@ -374,14 +427,16 @@ class ReferenceArm:
         frames = self.frames(q)
         o, z = self._axes(frames)
         n = self.n
-        # Body angular velocities: omega[:, b] = Σ_{k ≤ b, revolute} z_k dq_k.
-        omega = np.cumsum(np.where(self.revolute, z * dq, 0.0), axis=1)
-        omega_before = np.hstack([np.zeros((3, 1)), omega[:, :-1]])
-        dz = np.cross(omega_before.T, z.T).T
+        # Body angular velocities: omega[:, b] = Σ_{k moving b, revolute} z_k dq_k.
+        omega = np.where(self.revolute, z * dq, 0.0) @ self.ancestors.T.astype(float)
+        omega_parent = np.array([omega[:, p] if p >= 0 else np.zeros(3)
+                                 for p in self.parents]).T
+        dz = np.cross(omega_parent.T, z.T).T
         do = np.zeros((3, n))
-        for k in range(1, n):
-            jv, _ = self._point_jacobian(o[:, k], k - 1, o, z)
-            do[:, k] = jv @ dq
+        for k in range(n):
+            if self.parents[k] >= 0:
+                jv, _ = self._point_jacobian(o[:, k], self.parents[k], o, z)
+                do[:, k] = jv @ dq
         M = np.zeros((n, n))
         c = np.zeros(n)
         g = np.zeros(n)
@@ -391,16 +446,14 @@ class ReferenceArm:
                 continue
             jv, jw = self._point_jacobian(body.com, k, o, z)
             dp = jv @ dq
-            rev = self.revolute[:k + 1]
-            r = body.com[:, None] - o[:, :k + 1]
-            djv = np.zeros((3, n))
-            djw = np.zeros((3, n))
-            djv[:, :k + 1] = np.where(
+            moved = self.ancestors[k]
+            rev = moved & self.revolute
+            r = body.com[:, None] - o
+            djv = np.where(
                 rev,
-                np.cross(dz[:, :k + 1].T, r.T).T
-                + np.cross(z[:, :k + 1].T, (dp[:, None] - do[:, :k + 1]).T).T,
-                dz[:, :k + 1])
-            djw[:, :k + 1] = np.where(rev, dz[:, :k + 1], 0.0)
+                np.cross(dz.T, r.T).T + np.cross(z.T, (dp[:, None] - do).T).T,
+                np.where(moved, dz, 0.0))
+            djw = np.where(rev, dz, 0.0)
             w = omega[:, k]
             inertia = body.inertia
             M += body.mass * jv.T @ jv + jw.T @ inertia @ jw
@@ -445,18 +498,25 @@ class ReferenceArm:
 
     # ------------------------------------------------------------------ Pinocchio
 
+    def flange_names(self) -> list[str]:
+        """Flange names of ``docs/trees.md``: ``flange`` for one leaf, else ``flange_<k+1>``."""
+        if len(self.leaves) == 1:
+            return ["flange"]
+        return [f"flange_{k + 1}" for k in self.leaves]
+
     def pinocchio_model(self) -> "pinocchio.Model":
         """A Pinocchio model built directly from the raw module geometry.
 
-        Joint k is a ``JointModelRZ`` or ``JointModelPZ`` whose placement in
-        its parent joint frame is ``joint2out_{k−1} · in2pj_k · Rz(δj_k)``
-        (``world2base · in2pj_0 · Rz(δj_0)`` for the first, so that the
-        universe frame is the world). Each part's inertia is converted from
-        its connector frame (about the origin) to about its centre of mass,
-        wrapped in ``pin.Inertia`` and moved into joint k's frame by
-        ``SE3.act``; Pinocchio adds the two parts of a body itself. A frame
-        ``flange`` sits at the last output connector. ``model.gravity`` is
-        ``Assembly.gravity``.
+        Joint k is a ``JointModelRZ`` or ``JointModelPZ`` under the joint of
+        its parent module, placed at ``joint2out_{p,c} · in2pj_k · Rz(δj_k)``
+        in the parent's joint frame (p = parents[k], c its connector;
+        ``world2base · in2pj_0 · Rz(δj_0)`` for module 0, so that the universe
+        frame is the world). Each part's inertia is converted from its
+        connector frame (about the origin) to about its centre of mass, wrapped
+        in ``pin.Inertia`` and moved into joint k's frame by ``SE3.act``;
+        Pinocchio adds the parts of a body itself. One frame per leaf at its
+        output connector 0, named by :meth:`flange_names`. ``model.gravity``
+        is ``Assembly.gravity``.
 
         :return: a fresh ``pinocchio.Model``; make a ``Data`` per use.
         """
@@ -465,24 +525,24 @@ class ReferenceArm:
         modules = self.assembly.modules
         model = pin.Model()
         model.name = "reference_arm"
-        parent = 0
-        parent2in = self.world2base
+        joint_ids: list[int] = []
         for k, module in enumerate(modules):
+            p = self.parents[k]
+            parent = joint_ids[p] if p >= 0 else 0
+            parent2in = self._joint2outs[p][self.connectors[k]] if p >= 0 else self.world2base
             placement = parent2in @ self._in2pj[k] @ rot_z(module.joint.delta)
             joint_model = pin.JointModelRZ() if self.revolute[k] else pin.JointModelPZ()
             joint_id = model.addJoint(parent, joint_model, pin.SE3(placement), f"joint_{k}")
-            # Both parts of body k are given in out_k; joint_k2out_k is the distal transform.
-            joint2out = pin.SE3(self._joint2out[k])
-            parts = [module.distal] + ([modules[k + 1].proximal] if k + 1 < self.n else [])
-            for part in parts:
+            joint_ids.append(joint_id)
+            for joint2out, part in self._body_parts[k]:
                 inertia_out = pin.Inertia(
                     part.mass, np.array(part.com),
                     inertia_about_com(part.mass, part.com, part.inertia))
-                model.appendBodyToJoint(joint_id, joint2out.act(inertia_out), pin.SE3.Identity())
-            parent = joint_id
-            parent2in = self._joint2out[k]
-        model.addFrame(pin.Frame("flange", parent, pin.SE3(self._joint2out[-1]),
-                                 pin.FrameType.OP_FRAME))
+                model.appendBodyToJoint(joint_id, pin.SE3(joint2out).act(inertia_out),
+                                        pin.SE3.Identity())
+        for name, k in zip(self.flange_names(), self.leaves):
+            model.addFrame(pin.Frame(name, joint_ids[k], pin.SE3(self._joint2out[k]),
+                                     pin.FrameType.OP_FRAME))
         model.gravity = pin.Motion(np.concatenate([self.g0, np.zeros(3)]))
         return model
 

@@ -17,7 +17,8 @@ from modrobot_ros.assembly import Assembly
 from modrobot_ros.errors import ModelError
 from modrobot_ros.records import JointParams, JointType, ModuleRecord, PartParams
 from random_modules import (CONNECTION_KINDS, MIN_AXIS_ANGLE, MIN_AXIS_DISTANCE,
-                            random_chain, random_module, random_state)
+                            random_chain, random_module, random_multi_output_module,
+                            random_state, random_tree)
 from reference_model import ReferenceArm, inertia_about_com, rot_x
 
 pin = pytest.importorskip("pinocchio")
@@ -439,14 +440,222 @@ def test_energy_is_conserved_without_friction(names, seed):
 
 # --------------------------------------------------------------------------- errors
 
-def test_rejects_non_chains_and_bad_states():
+def test_rejects_bad_states():
     rng = np.random.default_rng(4)
     modules = [random_module(rng) for _ in range(3)]
-    tree = Assembly(modules=tuple(modules), parents=(-1, 0, 0))
-    with pytest.raises(NotImplementedError):
-        ReferenceArm(tree)
     arm = ReferenceArm(Assembly.chain(modules))
     with pytest.raises(ModelError):
         arm.mass_matrix([0.0, 0.0])
     with pytest.raises(ModelError):
         arm.inverse_dynamics([0.0] * 3, [0.0] * 3, [np.nan] * 3)
+
+
+# --------------------------------------------------------------------------- trees
+
+# Trees of modules with several output connectors (docs/trees.md): the same
+# first-principles checks as for chains, on seeded random trees of 1 to 15
+# modules and on a hand-derived two-branch case.
+TREE_CASES = [pytest.param(n, seed, id=f"tree-n{n}-seed{seed}")
+              for n, seed in [(2, 41), (3, 42), (5, 43), (7, 44), (9, 45), (12, 46), (15, 47)]]
+
+
+def _tree(n: int, seed: int) -> tuple[ReferenceArm, tuple[np.ndarray, np.ndarray, np.ndarray]]:
+    rng = np.random.default_rng(seed)
+    assembly = random_tree(rng, n)
+    return ReferenceArm(assembly), random_state(rng, assembly)
+
+
+def _two_branch_table_iii(connector_1: str, connector_0: str = "") -> Assembly:
+    """A root module b whose distal part has a second output, rotated Rx(π/2), 0.1 m out."""
+    b = _TABLE_III["b"]
+    side = PartParams(alpha=np.pi / 2, n=0.1, p=-0.1, mass=0.5, com=[0, 0, -0.05],
+                      inertia=_CYLINDER)
+    root = ModuleRecord(uid=100, type_name="t", proximal=b["proximal"], joint=b["joint"],
+                        distal=b["distal"], extra_outputs=(side,))
+    modules, parents, connectors = [root], [-1], [0]
+    for c, names in ((0, connector_0), (1, connector_1)):
+        for j, name in enumerate(names):
+            modules.append(ModuleRecord(uid=len(modules) + 1, type_name=name, **_TABLE_III[name]))
+            parents.append(0 if j == 0 else len(modules) - 2)
+            connectors.append(c if j == 0 else 0)
+    return Assembly.tree(modules, parents, connectors)
+
+
+# Root b with a second output, module a on it, connector 0 free. Connector 1 =
+# PJ · Tz(0.1) Rx(π/2) Tz(0.1) with PJ = (0, 0, 0.1): at q = 0 it sits at
+# (0, -0.1, 0.2) with z_out = Rx(π/2) e_z = -y; a joint turn q0 of the root
+# (about the vertical z_in) rotates it by Rz(q0). Module a's PJ frame is
+# in · Tz(0.1) Rx(-π/2), whose rotation Rx(π/2) Rx(-π/2) = 1 makes a's axis
+# vertical as well (the Table III pendulum with its axis +y_in = Rx(π/2) e_y = +z):
+# gravity does no work on either joint, g ≡ 0 for every q. The root is not a leaf
+# (a hangs on it), and its body holds both distal parts (0.5 + 0.5 kg) plus a's
+# proximal part (0.5 kg), though connector 0 is free.
+def test_two_branch_table_iii_by_hand():
+    arm = ReferenceArm(_two_branch_table_iii("a"))
+    assert arm.leaves == (1,)
+    expected_in = np.eye(4)
+    expected_in[:3, :3] = rot_x(np.pi / 2)[:3, :3]
+    expected_in[:3, 3] = [0.0, -0.1, 0.2]
+    for q0 in Q_GRID[::3]:
+        for q1 in Q_GRID[::4]:
+            q = np.array([q0, q1])
+            world2in = rot_z(q0) @ expected_in
+            np.testing.assert_allclose(arm.module_input_frames(q)[1], world2in, rtol=0,
+                                       atol=CLOSED_FORM_TOL)
+            np.testing.assert_allclose(arm.gravity(q), [0.0, 0.0], rtol=0,
+                                       atol=CLOSED_FORM_TOL * G)
+    assert arm.bodies(np.zeros(2))[0].mass == 1.5
+
+
+def rot_z(angle: float) -> np.ndarray:
+    """Homogeneous rotation about z (only needed for the tree closed forms)."""
+    c, s = np.cos(angle), np.sin(angle)
+    return np.array([[c, -s, 0, 0], [s, c, 0, 0], [0, 0, 1, 0], [0, 0, 0, 1.0]])
+
+
+@pytest.mark.parametrize("n, seed", TREE_CASES)
+def test_tree_mass_matrix_symmetric_positive_definite(n, seed):
+    arm, (q, _, _) = _tree(n, seed)
+    M = arm.mass_matrix(q)
+    np.testing.assert_allclose(M, M.T, rtol=0, atol=10 * n * EPS * np.max(np.abs(M)))
+    assert np.min(np.linalg.eigvalsh(0.5 * (M + M.T))) > 0.0
+    # Joints on different branches couple only through common ancestors' motion:
+    # M[i, j] = 0 when neither is an ancestor of the other (no body moves with both).
+    for i in range(n):
+        for j in range(n):
+            if not (arm.ancestors[i, j] or arm.ancestors[j, i]):
+                assert M[i, j] == 0.0
+
+
+@pytest.mark.parametrize("n, seed", TREE_CASES)
+def test_tree_coriolis_matches_lagrangian_finite_differences(n, seed):
+    arm, (q, dq, _) = _tree(n, seed)
+    c = arm.coriolis(q, dq)
+    c_fd, m_dot_dq, grad = _coriolis_by_lagrangian_differences(arm, q, dq)
+    scale = max(np.max(np.abs(m_dot_dq)), np.max(np.abs(grad)), dq @ arm.mass_matrix(q) @ dq)
+    np.testing.assert_allclose(c, c_fd, rtol=0, atol=FD_RTOL * scale)
+
+
+@pytest.mark.parametrize("n, seed", TREE_CASES)
+def test_tree_gravity_is_gradient_of_potential_energy(n, seed):
+    arm, (q, _, _) = _tree(n, seed)
+    g = arm.gravity(q)
+    g_fd = np.array([(arm.potential_energy(q + H * e) - arm.potential_energy(q - H * e)) / (2 * H)
+                     for e in np.eye(n)])
+    np.testing.assert_allclose(g, g_fd, rtol=0, atol=FD_RTOL * _scale(g))
+
+
+@pytest.mark.parametrize("n, seed", TREE_CASES)
+def test_tree_jacobians_match_finite_differences_of_poses(n, seed):
+    arm, (q, _, _) = _tree(n, seed)
+    com_jacobians = arm.com_jacobians(q)
+    for leaf in arm.leaves:
+        J = arm.jacobian(q, leaf)
+        for i in range(n):
+            e = np.zeros(n)
+            e[i] = H
+            plus, minus = arm.flange(q + e, leaf), arm.flange(q - e, leaf)
+            v = (plus[:3, 3] - minus[:3, 3]) / (2 * H)
+            w = _skew_part((plus[:3, :3] - minus[:3, :3]) / (2 * H) @ arm.flange(q, leaf)[:3, :3].T)
+            np.testing.assert_allclose(J[:, i], np.concatenate([v, w]), rtol=0,
+                                       atol=FD_RTOL * _scale(J))
+    for i in range(n):
+        e = np.zeros(n)
+        e[i] = H
+        for (jv, _), b_plus, b_minus in zip(com_jacobians, arm.bodies(q + e), arm.bodies(q - e)):
+            np.testing.assert_allclose(jv[:, i], (b_plus.com - b_minus.com) / (2 * H),
+                                       rtol=0, atol=FD_RTOL * _scale(jv))
+
+
+TREE_PIN_CASES = [pytest.param(n, 2000 + n, id=f"tree-n{n}-seed{2000 + n}") for n in range(1, 16)]
+
+
+@pytest.mark.parametrize("n, seed", TREE_PIN_CASES)
+def test_tree_matches_pinocchio_built_from_raw_geometry(n, seed):
+    """Pinocchio on the raw tree, with the joints in bus order (RNEA, ABA-free checks:
+    CRBA needs depth-first order, so M is taken from RNEA columns here)."""
+    rng = np.random.default_rng(seed)
+    assembly = random_tree(rng, n)
+    arm = ReferenceArm(assembly)
+    model = arm.pinocchio_model()
+    assert (model.nq, model.nv) == (n, n)
+    assert list(model.parents)[1:] == [p + 1 for p in assembly.parents]
+    for _ in range(2):
+        q, dq, ddq = random_state(rng, assembly)
+        g_pin = pin.computeGeneralizedGravity(model, model.createData(), q)
+        M_pin = np.column_stack([pin.rnea(model, model.createData(), q, np.zeros(n), e) - g_pin
+                                 for e in np.eye(n)])
+        M, c, g = arm.dynamics_terms(q, dq)
+        np.testing.assert_allclose(M, M_pin, rtol=0, atol=PIN_RTOL * _scale(M_pin))
+        np.testing.assert_allclose(g, g_pin, rtol=0, atol=PIN_RTOL * _scale(g_pin))
+        nle = pin.nonLinearEffects(model, model.createData(), q, dq)
+        np.testing.assert_allclose(c + g, nle, rtol=0, atol=PIN_RTOL * _scale(nle))
+        tau_pin = arm.pinocchio_inverse_dynamics(q, dq, ddq)
+        np.testing.assert_allclose(arm.inverse_dynamics(q, dq, ddq), tau_pin, rtol=0,
+                                   atol=PIN_RTOL * _scale(tau_pin))
+        data = model.createData()
+        pin.framesForwardKinematics(model, data, q)
+        for k, world2joint in enumerate(arm.joint_frames(q)):
+            np.testing.assert_allclose(world2joint, data.oMi[k + 1].homogeneous, rtol=0,
+                                       atol=FK_TOL)
+        for name, leaf, world2flange in zip(arm.flange_names(), arm.leaves, arm.flanges(q)):
+            fid = model.getFrameId(name)
+            np.testing.assert_allclose(world2flange, data.oMf[fid].homogeneous, rtol=0,
+                                       atol=FK_TOL)
+            J_pin = pin.computeFrameJacobian(model, model.createData(), q, fid,
+                                             pin.LOCAL_WORLD_ALIGNED).reshape(6, n)
+            np.testing.assert_allclose(arm.jacobian(q, leaf), J_pin, rtol=0,
+                                       atol=FK_TOL * _scale(J_pin))
+
+
+@pytest.mark.parametrize("kind, seed", AXIS_CASES)
+def test_random_tree_axis_special_cases(kind, seed):
+    """Every parent-child connection of a random tree has the requested axis relation."""
+    rng = np.random.default_rng(100 + seed)
+    assembly = random_tree(rng, 8, connections=kind)
+    arm = ReferenceArm(assembly)
+    q, _, _ = random_state(rng, assembly)
+    frames = arm.joint_frames(q)
+    for k in range(1, arm.n):
+        p = arm.parents[k]
+        cos_angle, distance = _axis_angle_and_distance(
+            frames[p][:3, 3], frames[p][:3, 2], frames[k][:3, 3], frames[k][:3, 2])
+        where = f"connection {p}->{k}"
+        if kind in ("parallel", "antiparallel", "coincident"):
+            assert abs(abs(cos_angle) - 1.0) < 100 * EPS, where
+        if kind in ("coincident", "intersecting"):
+            assert distance < FK_TOL, where
+        if kind in ("generic", "intersecting"):
+            assert abs(cos_angle) < np.cos(MIN_AXIS_ANGLE) + 1e-9, where
+        if kind in ("generic", "parallel", "antiparallel"):
+            assert distance > MIN_AXIS_DISTANCE * (1 - 1e-9), where
+
+
+def test_random_tree_options():
+    rng = np.random.default_rng(8)
+    tree = random_tree(rng, 6, max_outputs=1, random_mount=False)
+    assert tree.is_chain  # one output per module leaves no choice
+    np.testing.assert_array_equal(tree.world2base, np.eye(4))
+    assert len(random_tree(rng, 1)) == 1
+    assert random_multi_output_module(rng, 4).n_outputs == 4
+    with pytest.raises(ValueError):
+        random_tree(rng, 3, connections=["parallel"])
+    with pytest.raises(ValueError):
+        random_tree(rng, 0)
+
+
+@pytest.mark.parametrize("seed", [51, 52])
+def test_tree_energy_is_conserved_without_friction(seed):
+    rng = np.random.default_rng(seed)
+    assembly = random_tree(rng, 4)
+    arm = ReferenceArm(assembly)
+    q, dq, _ = random_state(rng, assembly)
+    dq = 0.5 * dq
+    energy0 = arm.kinetic_energy(q, dq) + arm.potential_energy(q)
+    kinetic_max = 0.0
+    for _ in range(300):
+        q, dq = _rk4_step(arm, q, dq, 2e-4)
+        kinetic_max = max(kinetic_max, arm.kinetic_energy(q, dq))
+    drift = abs(arm.kinetic_energy(q, dq) + arm.potential_energy(q) - energy0)
+    assert kinetic_max > 0.0
+    assert drift < 1e-9 * kinetic_max
