@@ -81,7 +81,7 @@ from modrobot_ros.records import JointType
 #: many iterations; stopping the crawling ones early gives their iterations to the
 #: restarts. On the 6-module arm of bench/bench_ik.py (300 random targets), this with
 #: 40 restarts reached 99.3 % of the targets in a median 2.5 ms (p95 13.5 ms); a
-#: 0.1 % threshold with 20 restarts reached 96.7 % in 5.1 ms (p95 21 ms).
+#: 0.1 % threshold with 20 restarts reached 96.7 % in 5.2 ms (p95 23 ms).
 STALL_WINDOW = 10
 STALL_FACTOR = 0.5
 CLOSE_FACTOR = 1e3
