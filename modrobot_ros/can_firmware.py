@@ -534,14 +534,11 @@ class CanModuleSet:
     def _source(self) -> list[VirtualModule]:
         return list(self.sim.modules) if self.sim is not None else list(self._own_modules)
 
-    def _wiring(self, count: int) -> tuple[list[int], list[int]]:
+    def _wiring(self) -> tuple[list[int], list[int]]:
         """``(parents, parent_connectors)`` of the current modules, bus order."""
         if self.sim is None:
             return list(self._own_parents), list(self._own_connectors)
-        parents = getattr(self.sim, "parents", None)
-        if parents is None or len(parents) != count:  # a SimBus that knows chains only
-            return list(range(-1, count - 1)), [0] * count
-        return list(parents), list(self.sim.parent_connectors)
+        return list(self.sim.parents), list(self.sim.parent_connectors)
 
     def _make_firmware(self, vm: VirtualModule, position: int,
                        modules: list[VirtualModule]) -> ModuleFirmware:
@@ -558,7 +555,7 @@ class CanModuleSet:
     def _sync_locked(self, now: float) -> None:
         modules = self._source()
         old = self.firmwares
-        parents, connectors = self._wiring(len(modules))
+        parents, connectors = self._wiring()
         if len(old) == len(modules) and all(fw.module is vm for fw, vm in zip(old, modules)) \
                 and self._wired == (parents, connectors):
             return
@@ -659,9 +656,7 @@ class CanModuleSet:
         """Unplug the module at ``position`` and everything hanging on it (fault injection)."""
         self._removal_done = True
         if self.sim is not None:
-            # The SimBus unplugs its tail only: a chain loses everything from position on.
-            while len(self.sim.modules) > position:
-                self.sim.unplug_tail()
+            self.sim.unplug(position)  # with its subtree (a chain: everything after it)
         else:
             gone = {position}
             for i in range(position + 1, len(self._own_modules)):

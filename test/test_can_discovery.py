@@ -9,7 +9,9 @@ partial chain. Waits are on conditions with timeouts, never sleeps.
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import random
 import re
 import shutil
 import subprocess
@@ -19,9 +21,11 @@ import uuid
 from typing import Callable, Iterator
 
 import can
+import numpy as np
 import pytest
 
 from modrobot_ros import codec
+from modrobot_ros.assembly import Assembly
 from modrobot_ros.bus import open_bus
 from modrobot_ros.bus.can_bus import CanBus, enumerate_chain
 from modrobot_ros.can_firmware import (CanModuleSet, FaultConfig, ModuleFirmware,
@@ -581,3 +585,313 @@ def test_backend_scan_gives_the_reference_chain(backend) -> None:
     bus.shutdown()  # harmless twice
     with pytest.raises(BusError, match="shut down"):
         bus.recv(0.0)
+
+
+# --- trees: the enable line fans out per output connector (issue 6) ----------------------------
+
+def branching(record, uid: int, outputs: int):
+    """``record`` with ``outputs`` output connectors: copies of its distal part, the extra
+    ones massless (the body counted once, in connector 0, as docs/trees.md allows)."""
+    extra = tuple(dataclasses.replace(record.distal, mass=0.0, com=np.zeros(3),
+                                      inertia=np.zeros((3, 3)), delta=0.3 * (k + 1))
+                  for k in range(outputs - 1))
+    return dataclasses.replace(record, uid=uid, extra_outputs=extra)
+
+
+def two_branch() -> Assembly:
+    """A 3-output torso (module b) with a-b on connector 0, c on connector 2, 1 free."""
+    m = ASSEMBLY.modules
+    records = [branching(m[0], 0x7100, 3), branching(m[1], 0x7101, 1),
+               branching(m[0], 0x7102, 1), branching(m[4], 0x7103, 1)]
+    return Assembly.tree(records, parents=[-1, 0, 1, 0], parent_connectors=[0, 0, 0, 2])
+
+
+def random_tree(seed: int, size: int) -> Assembly:
+    """``size`` modules of the paper's types, 1 to 3 outputs each, hung on random free
+    connectors, listed in a random parents-first order (not necessarily depth first)."""
+    rng = random.Random(seed)
+    records, parents, connectors = [], [], []
+    free: list[tuple[int, int]] = []
+    for i in range(size):
+        outputs = rng.choice((1, 1, 2, 3))
+        records.append(branching(rng.choice(ASSEMBLY.modules), 0x7200 + 0x100 * seed + i,
+                                 outputs))
+        if i == 0:
+            parents.append(-1)
+            connectors.append(0)
+        else:
+            p, c = free.pop(rng.randrange(len(free)))
+            parents.append(p)
+            connectors.append(c)
+        free += [(i, c) for c in range(outputs)]
+    return Assembly.tree(records, parents=parents, parent_connectors=connectors)
+
+
+def depth_first(assembly: Assembly) -> list[int]:
+    """The order the enable line reaches the modules, written out independently of the
+    code under test: recursively, a module, then the subtree on each occupied
+    connector, lowest connector first."""
+    order: list[int] = []
+
+    def visit(k: int) -> None:
+        order.append(k)
+        for c in range(assembly.modules[k].n_outputs):
+            for i in range(len(assembly)):
+                if assembly.parents[i] == k and assembly.parent_connectors[i] == c:
+                    visit(i)
+
+    visit(assembly.parents.index(-1))
+    return order
+
+
+def assert_same_tree(chain: Chain, assembly: Assembly) -> None:
+    """``chain`` is ``assembly``, renumbered depth first: same blobs, same parent links."""
+    order = depth_first(assembly)
+    position = {k: p for p, k in enumerate(order)}
+    assert [m.blob for m in chain.modules] == [codec.encode(assembly.modules[k]) for k in order]
+    assert [m.parent for m in chain.modules] == [
+        -1 if assembly.parents[k] < 0 else position[assembly.parents[k]] for k in order]
+    assert [m.parent_connector for m in chain.modules] == [
+        assembly.parent_connectors[k] for k in order]
+    found = chain.assembly()
+    assert [r.n_outputs for r in found.modules] == [assembly.modules[k].n_outputs for k in order]
+    assert found.parent_connectors == tuple(assembly.parent_connectors[k] for k in order)
+
+
+def tree_frames(assembly: Assembly) -> int:
+    """Loss-free frames by hand (docs/can_protocol.md §3.3): RESET; per module ASSIGN,
+    INFO, its segments, TOPOLOGY unless it is in the chain default place; one
+    ENABLE_NEXT per module not on the base."""
+    order = depth_first(assembly)
+    position = {k: p for p, k in enumerate(order)}
+    frames = 1
+    for p, k in enumerate(order):
+        record, parent = assembly.modules[k], assembly.parents[k]
+        frames += 2 + -(-len(codec.encode(record)) // 8)
+        default = (parent < 0 or position[parent] == p - 1) \
+            and assembly.parent_connectors[k] == 0
+        frames += 0 if default and record.n_outputs == 1 else 1
+        frames += 0 if parent < 0 else 1
+    return frames
+
+
+#: For frame counts: timeouts long enough that a thread stall of the loaded test machine
+#: causes no retry (each retry adds frames; the protocol, not the timing, is under test).
+PATIENT = {"response_timeout": 0.25, "segment_timeout": 0.25}
+
+
+def test_tree_fixtures_have_several_outputs_and_v2_blobs() -> None:
+    tree = two_branch()
+    assert [m.n_outputs for m in tree.modules] == [3, 1, 1, 1]
+    assert len(codec.encode(tree.modules[0])) > codec.BLOB_SIZE  # a longer, format-2 blob
+    assert codec.decode(codec.encode(tree.modules[0])).n_outputs == 3
+    assert depth_first(tree) == [0, 1, 2, 3]
+    assert depth_first(random_tree(3, 15)) != list(range(15))  # not given depth first
+
+
+def test_two_branch_tree_over_can(channel: str) -> None:
+    tree = two_branch()
+    with CanModuleSet(tree, channel=channel) as modules:
+        result = enumerate_chain(interface="virtual", channel=channel, **PATIENT)
+        places = [(fw.parent_node, fw.parent_connector) for fw in modules.firmwares]
+    assert_same_tree(result.chain, tree)
+    # Every module learnt its parent node and connector (node = position + 1, base 0).
+    assert places == [(0, 0), (1, 0), (2, 0), (1, 2)]
+    assert [e.connectors for e in result.modules] == [[0, 2], [0], [], []]
+    # Torso blob 119 + 3 x 60 = 299 bytes (38 segments), the others 23; TOPOLOGY of the
+    # torso and of c (on connector 2); ENABLE_NEXT x 3: 1 + 4 x 2 + 38 + 3 x 23 + 2 + 3.
+    assert result.stats.frames == tree_frames(tree) == 121
+    assert result.stats.retries == 0
+
+
+def test_the_two_arm_torso_file_over_can(channel: str) -> None:
+    tree = load_assembly("config/assemblies/two_arm_torso.yaml")
+    with CanModuleSet(tree, channel=channel):
+        result = enumerate_chain(interface="virtual", channel=channel, **PATIENT)
+    assert_same_tree(result.chain, tree)
+    assert result.stats.frames == tree_frames(tree)
+
+
+@pytest.mark.parametrize("seed", range(8))
+def test_random_trees_over_can(channel: str, seed: int) -> None:
+    tree = random_tree(seed, 2 + seed % 14 if seed < 7 else 15)
+    with CanModuleSet(tree, channel=channel):
+        result = enumerate_chain(interface="virtual", channel=channel, **PATIENT)
+    assert_same_tree(result.chain, tree)
+    assert result.stats.frames == tree_frames(tree)
+    assert result.stats.frames == len(cp.enumeration_frame_lengths(
+        [len(m.blob) for m in result.chain.modules],
+        parents=[m.parent for m in result.chain.modules],
+        parent_connectors=[m.parent_connector for m in result.chain.modules],
+        outputs=[m.record.n_outputs for m in result.chain.modules]))
+
+
+def test_a_chain_needs_the_frames_it_always_did(channel: str) -> None:
+    # 26 per module (docs/can_protocol.md §3.3), and no frame of the tree extension.
+    seen: list[int] = []
+    with CanModuleSet(ASSEMBLY, channel=channel), \
+            can.Bus(interface="virtual", channel=channel) as spy:
+        result = enumerate_chain(interface="virtual", channel=channel, **PATIENT)
+        while (msg := spy.recv(0.05)) is not None:
+            seen.append(msg.arbitration_id)
+    assert result.stats.frames == 26 * 5
+    assert not [i for i in seen if cp.ID_TOPOLOGY_BASE < i <= cp.ID_TOPOLOGY_BASE + 127]
+
+
+def test_canbus_announces_a_tree_and_repeats_it_without_transfer(channel: str) -> None:
+    tree = two_branch()
+    with CanModuleSet(tree, channel=channel), \
+            CanBus(interface="virtual", channel=channel) as bus:
+        bus.request_scan()
+        assembler = ChainAssembler(source="can")
+        result = drive(bus, assembler, complete_with(4))
+        assert_same_tree(result.chain, tree)
+        sent = bus.stats.frames_sent
+        heard: dict[int, int] = {}
+        deadline = time.monotonic() + 5.0
+        while min(heard.get(m.uid, 0) for m in tree.modules) < 3:
+            ann = bus.recv(0.1)
+            if ann is not None:
+                heard[ann.uid] = heard.get(ann.uid, 0) + 1
+                assembler.add(ann, time.monotonic())
+            assert time.monotonic() < deadline, heard
+        assert bus.stats.frames_sent == sent  # heartbeats and TOPOLOGY re-announce
+        again = assembler.evaluate(time.monotonic())
+        assert again.state is BusState.COMPLETE
+        assert again.chain.configuration_id == result.chain.configuration_id
+
+
+def test_broken_enable_output_on_one_connector_is_named(channel: str) -> None:
+    tree = two_branch()
+    with CanModuleSet(tree, channel=channel, faults=FaultConfig(broken_enable={(0, 2)})):
+        with pytest.raises(BusTimeout) as info:
+            enumerate_chain(interface="virtual", channel=channel, retries=3)
+    message = str(info.value)
+    torso = f"{tree.modules[0].uid:#018x}"
+    assert f"position 3 (node 4) on output connector 2 of module {torso} at position 0" \
+        in message
+    assert "enable output 2" in message and "no module answered" in message
+
+
+def test_silent_child_on_connector_1_is_named(channel: str) -> None:
+    m = ASSEMBLY.modules
+    tree = Assembly.tree([branching(m[1], 0x7300, 2), branching(m[0], 0x7301, 1),
+                          branching(m[4], 0x7302, 1)],
+                         parents=[-1, 0, 0], parent_connectors=[0, 0, 1])
+    with CanModuleSet(tree, channel=channel, faults=FaultConfig(silent={2})):
+        with pytest.raises(BusTimeout) as info:
+            enumerate_chain(interface="virtual", channel=channel, retries=3)
+    message = str(info.value)
+    assert "position 2 (node 3) on output connector 1 of module 0x0000000000007300 at " \
+           "position 0: no module answered" in message
+    assert "silent" in message
+
+
+def test_child_claiming_a_connector_its_parent_lacks_is_named(channel: str) -> None:
+    tree = two_branch()  # the torso has connectors 0..2; module 3 claims connector 5
+    with CanModuleSet(tree, channel=channel, faults=FaultConfig(claim_connector=(3, 5))):
+        with pytest.raises(AssemblyError) as info:
+            enumerate_chain(interface="virtual", channel=channel)
+    message = str(info.value)
+    assert f"module {tree.modules[3].uid:#018x} at position 3 (node 4) claims to hang on " \
+           f"output connector 5 of node 1, a connector that module does not have (its blob " \
+           f"describes connectors 0..2)" in message
+    assert "selected through output connector 2 of node 1" in message
+
+
+def test_occupied_connector_the_blob_lacks_is_named(channel: str) -> None:
+    tree = two_branch()
+    with CanModuleSet(tree, channel=channel, start=False) as modules:
+        # The torso's hardware has three connectors, its stored blob describes one.
+        modules.firmwares[0]._blob_override = codec.encode(
+            dataclasses.replace(tree.modules[0], extra_outputs=()))
+        modules.start()
+        with pytest.raises(AssemblyError) as info:
+            enumerate_chain(interface="virtual", channel=channel)
+    assert "position 0 (node 1) reports something plugged into output connector(s) [2], " \
+           "but its blob describes output connectors 0..0 only" in str(info.value)
+
+
+def test_branch_removed_mid_transfer_gives_the_remaining_tree(channel: str) -> None:
+    tree = two_branch()
+    with CanModuleSet(tree, channel=channel,
+                      faults=FaultConfig(remove_during_transfer=(1, 5))) as modules:
+        result = enumerate_chain(interface="virtual", channel=channel)
+        left = len(modules.firmwares)
+    assert left == 2  # a-b on connector 0 unplugged, torso and c remain
+    remaining = Assembly.tree([tree.modules[0], tree.modules[3]], parents=[-1, 0],
+                              parent_connectors=[0, 2])
+    assert_same_tree(result.chain, remaining)
+
+
+@pytest.mark.parametrize("seed", range(30))
+def test_lossy_tree_enumeration_is_correct_or_names_the_module(channel: str, seed: int) -> None:
+    tree = random_tree(100 + seed, 6)
+    faults = FaultConfig(loss=0.10, corrupt=0.01, seed=seed)
+    with CanModuleSet(tree, channel=channel, faults=faults) as modules:
+        try:
+            result = enumerate_chain(interface="virtual", channel=channel)
+        except ModRobotError as err:
+            assert names_a_module(str(err)), str(err)
+            return
+        finally:
+            assert modules.counters["lost_tx"] + modules.counters["lost_rx"] > 0
+    assert_same_tree(result.chain, tree)
+
+
+@pytest.mark.parametrize("seed", range(2))
+def test_lossy_canbus_never_completes_with_a_wrong_tree(channel: str, seed: int) -> None:
+    tree = two_branch()
+    faults = FaultConfig(loss=0.10, corrupt=0.01, seed=seed)
+    wrong: list[str] = []
+    reference: list[str] = []
+
+    def watch(r: Evaluation) -> None:
+        if r.state is BusState.COMPLETE:
+            try:
+                assert_same_tree(r.chain, tree)
+            except AssertionError as err:
+                wrong.append(f"{r.message}: {err}")
+
+    with CanModuleSet(tree, channel=channel, faults=faults), \
+            CanBus(interface="virtual", channel=channel) as bus:
+        bus.request_scan()
+        result = drive(bus, ChainAssembler(source="can"), complete_with(4), watch=watch)
+        reference.append(result.chain.configuration_id)
+    assert not wrong and reference
+
+
+def test_scan_cli_prints_a_tree_and_names_a_broken_connector() -> None:
+    tree = load_assembly("config/assemblies/two_arm_torso.yaml")
+    # Long timeouts: a stall of the loaded machine must not add retry frames to the count.
+    result = run_scan("--sim", "config/assemblies/two_arm_torso.yaml", "--timeout", "0.25")
+    assert result.returncode == 0, result.stderr
+    report = json.loads(result.stdout)
+    order = depth_first(tree)
+    assert report["uids"] == [f"{tree.modules[k].uid:#018x}" for k in order]
+    assert report["parents"] == [-1, 0, 1, 2, 0, 4, 5]
+    assert report["parent_connectors"] == [0, 0, 0, 0, 1, 0, 0]
+    assert report["frames"] == tree_frames(tree)
+    result = run_scan("--sim", "config/assemblies/two_arm_torso.yaml", "--broken-enable", "0:1",
+                      "--retries", "2", "--timeout", "0.01")
+    assert result.returncode == 1
+    assert "on output connector 1 of module" in result.stderr
+    assert "enable output 1" in result.stderr
+    bad = run_scan("--sim", "config/assemblies/two_arm_torso.yaml", "--broken-enable", "0:x")
+    assert bad.returncode == 2 and "POS:CONNECTOR" in bad.stderr
+
+
+def test_simbus_tree_over_can_and_a_branch_unplugged_at_runtime(channel: str) -> None:
+    sim = SimBus(two_branch(), simulate_arm=False)
+    with CanModuleSet(sim, channel=channel) as modules, \
+            CanBus(interface="virtual", channel=channel) as bus:
+        bus.request_scan()
+        assembler = ChainAssembler(source="can")
+        result = drive(bus, assembler, complete_with(4))
+        assert_same_tree(result.chain, two_branch())
+        sim.unplug(1)  # the a-b branch on the torso's connector 0
+        modules.sync()
+        result = drive(bus, assembler, complete_with(2))
+        remaining = Assembly.tree([two_branch().modules[0], two_branch().modules[3]],
+                                  parents=[-1, 0], parent_connectors=[0, 2])
+        assert_same_tree(result.chain, remaining)

@@ -10,8 +10,10 @@ are built and parsed by :mod:`modrobot_ros.can_protocol`.
 Two ways in:
 
 * :func:`enumerate_chain` runs one enumeration synchronously in the caller's
-  thread and returns the complete chain, or raises an error that names the
-  module (position, node, uid) and the reason. It never returns a partial or
+  thread and returns the complete chain or tree (depth first: after a module,
+  the subtree on each of its occupied output connectors in connector order,
+  ``docs/can_protocol.md`` §3.3), or raises an error that names the module
+  (position, node, uid, and for a tree the parent and connector) and the reason. It never returns a partial or
   unverified chain: every blob passed its CRC-32C transfer check and decodes,
   and the result passes :class:`~modrobot_ros.discovery.ChainAssembler`.
 * :class:`CanBus` is the :class:`~modrobot_ros.bus.ModuleBus` of the
@@ -19,12 +21,14 @@ Two ways in:
   frames through a queue; it blocks on that queue, it never spins) runs an
   enumeration on :meth:`~CanBus.request_scan` and queues one
   :class:`~modrobot_ros.discovery.Announcement` per module as its transfer
-  completes, then one per heartbeat, from the cached blob. A heartbeat whose
-  blob fingerprint changed makes it fetch that blob again; a module that
-  reports its output connector empty ends the chain there at once; a BOOT
-  frame, a silent module, a heartbeat from an unknown node and a successor
-  appearing after the tail make it enumerate again (``docs/can_protocol.md``
-  §3.6).
+  completes, then one per heartbeat, from the cached blob; each carries the
+  module's parent position, parent connector and occupied output connectors,
+  so :class:`~modrobot_ros.discovery.ChainAssembler` yields the tree. A
+  heartbeat whose blob fingerprint changed makes it fetch that blob again; a
+  module that reports an output connector empty drops what hung on it at once;
+  a BOOT frame, a silent module, a heartbeat from an unknown node and a
+  connector becoming occupied make it enumerate again
+  (``docs/can_protocol.md`` §3.6).
 """
 
 from __future__ import annotations
@@ -90,15 +94,19 @@ class Timing:
 class ModuleEntry:
     """One enumerated module, as the controller knows it.
 
-    :ivar position: along the chain, 0 = on the base.
+    :ivar position: in bus (enumeration) order, 0 = on the base.
     :ivar node: its node id (position + 1).
     :ivar uid: its uid (from the blob; the unverified header uid if the blob is invalid).
-    :ivar has_successor: its output connector is in use.
+    :ivar has_successor: one of its output connectors is in use.
     :ivar fingerprint: CRC-32C of its blob, as announced.
     :ivar blob: the blob, transfer-checked.
     :ivar record: the decoded record, None if the blob is invalid.
     :ivar error: why the blob is invalid ("" if it is valid).
     :ivar last_heard: monotonic time of its last INFO or heartbeat, s.
+    :ivar parent: its parent's position, -1 for the base.
+    :ivar parent_connector: the parent's output connector it hangs on.
+    :ivar outputs: its output connectors, as its TOPOLOGY reports (1 without one).
+    :ivar occupied: bit c: something is plugged into output connector c.
     """
 
     position: int
@@ -110,11 +118,37 @@ class ModuleEntry:
     record: ModuleRecord | None
     error: str = ""
     last_heard: float = 0.0
+    parent: int = -1
+    parent_connector: int = 0
+    outputs: int = 1
+    occupied: int = 0
+
+    @property
+    def connectors(self) -> list[int]:
+        """The occupied output connectors, ascending."""
+        return [c for c in range(cp.MAX_OUTPUTS) if self.occupied >> c & 1]
+
+    def set_occupied(self, occupied: int) -> None:
+        self.occupied = occupied
+        self.has_successor = occupied != 0
 
     def announcement(self) -> Announcement:
         return Announcement(uid=self.uid, position=self.position,
                             has_successor=self.has_successor, blob=self.blob,
-                            parent=self.position - 1, parent_connector=0)
+                            parent=self.parent, parent_connector=self.parent_connector,
+                            connected_outputs=tuple(self.connectors))
+
+
+def subtree(entries: Sequence[ModuleEntry], position: int, connector: int) -> set[int]:
+    """Positions of the modules hanging, directly or not, on ``connector`` of ``position``.
+
+    ``entries`` in bus order (parents before children).
+    """
+    below: set[int] = set()
+    for e in entries:
+        if (e.parent == position and e.parent_connector == connector) or e.parent in below:
+            below.add(e.position)
+    return below
 
 
 @dataclasses.dataclass
@@ -158,6 +192,7 @@ class _Transfer:
         self.session = session
         self.slot = cp.slot_of(node)
         self.info: cp.Info | None = None
+        self.topology: cp.Topology | None = None
         self.conflicts = 0
         self.parts: cp.Reassembly | None = None
         self._early: dict[int, bytes] = {}
@@ -176,8 +211,19 @@ class _Transfer:
         self.batch_last = self.parts.count - 1
         self.batch_done = self.parts.has(self.batch_last)
 
+    @property
+    def answered(self) -> bool:
+        """INFO is in, and TOPOLOGY too if the INFO announced one."""
+        return self.info is not None and (not self.info.topology or self.topology is not None)
+
     def feed(self, can_id: int, data: bytes) -> bool:
         """Take a frame of this exchange; False if it belongs to something else."""
+        if can_id == cp.ID_TOPOLOGY_BASE + self.node:
+            got = cp.decode_topology(can_id, data)
+            if got is not None and got[1].session == self.session:
+                self.topology = got[1]
+                self.activity += 1
+            return True  # corrupt or stale TOPOLOGY: consumed, ignored
         if can_id == cp.ID_INFO_BASE + self.node:
             got = cp.decode_info(can_id, data)
             if got is not None and got[1].session == self.session:
@@ -225,9 +271,10 @@ class _Engine:
         self.session = random.randrange(cp.SESSION_MODULUS) if session is None else session
         self.stats = ScanStats()
         self._handler: Callable[[int, bytes], bool] | None = None
-        # While a module is being acquired, a heartbeat of its predecessor that
-        # reports the output connector empty means it was unplugged: stop waiting.
-        self._watch: int | None = None
+        # While a module is being acquired, a heartbeat or TOPOLOGY of its parent
+        # (node, connector) that reports that connector empty means it was
+        # unplugged: stop waiting.
+        self._watch: tuple[int, int] | None = None
         self.successor_gone = False
 
     # --- frame I/O ---------------------------------------------------------------
@@ -253,10 +300,8 @@ class _Engine:
             if frame is None:
                 continue
             can_id, data = frame
-            if self._watch is not None and can_id == cp.ID_HEARTBEAT_BASE + self._watch:
-                hb = cp.decode_heartbeat(can_id, data)
-                if hb is not None and hb[1].session == self.session and not hb[1].has_successor:
-                    self.successor_gone = True
+            if self._watch is not None:
+                self._check_watch(can_id, data)
             if self._handler is not None and self._handler(can_id, data):
                 self.stats.count(can_id, data, sent=False)
             else:
@@ -268,15 +313,29 @@ class _Engine:
                 deadline = time.monotonic() + timeout
         return True
 
+    def _check_watch(self, can_id: int, data: bytes) -> None:
+        node, connector = self._watch
+        if can_id == cp.ID_HEARTBEAT_BASE + node:
+            hb = cp.decode_heartbeat(can_id, data)
+            # With a TOPOLOGY following, the flag covers every connector: wait for that.
+            if (hb is not None and hb[1].session == self.session and not hb[1].has_successor):
+                self.successor_gone = True
+        elif can_id == cp.ID_TOPOLOGY_BASE + node:
+            topo = cp.decode_topology(can_id, data)
+            if topo is not None and topo[1].session == self.session \
+                    and not topo[1].occupied >> connector & 1:
+                self.successor_gone = True
+
     # --- one module ----------------------------------------------------------------
     def _exchange(self, node: int, request: Callable[[], list[Frame]], *, streams: bool,
-                  watch: int | None = None) -> _Transfer | None:
+                  watch: tuple[int, int] | None = None) -> _Transfer | None:
         """Ask ``node`` for its INFO (and blob) until it answers; None if it never does.
 
         :param streams: the module sends its blob after the INFO by itself (a
             first ASSIGN); otherwise the blob is asked for at once.
-        :param watch: the predecessor's node: its heartbeat reporting an empty
-            output ends the exchange (sets :attr:`successor_gone`).
+        :param watch: the parent's ``(node, connector)``: its heartbeat or
+            TOPOLOGY reporting that connector empty ends the exchange (sets
+            :attr:`successor_gone`).
         :return: the exchange; its ``blob`` is set once it passed the CRC-32C
             check, and None if the transfer failed.
         """
@@ -291,11 +350,11 @@ class _Engine:
                 for frame in request():
                     self._send(frame)
                 if self._pump(self.timing.wait(self.timing.response_timeout, attempt),
-                              lambda: t.info is not None or self.successor_gone):
+                              lambda: t.answered or self.successor_gone):
                     break
             else:
                 return None
-            if t.info is None:
+            if not t.answered:
                 return None  # successor_gone
             if not streams:
                 t.batch_done = False
@@ -349,16 +408,17 @@ class _Engine:
             self.stats.retries += 1
             self._request(t, wanted)
 
-    def _ask_info(self, node: int) -> cp.Info | None:
-        """A fresh INFO of ``node`` (INFO_REQ), or None if it does not answer."""
+    def _ask_info(self, node: int) -> tuple[cp.Info, cp.Topology | None] | None:
+        """A fresh INFO of ``node`` (INFO_REQ), with its TOPOLOGY if it sends one,
+        or None if it does not answer."""
         t = _Transfer(node, self.session)
         self._handler = t.feed
         try:
             for attempt in range(self.timing.retries + 1):
                 self._send(cp.encode_node_command(cp.OP_INFO_REQ, node, self.session))
                 if self._pump(self.timing.wait(self.timing.response_timeout, attempt),
-                              lambda: t.info is not None):
-                    return t.info
+                              lambda: t.answered):
+                    return t.info, t.topology
             return None
         finally:
             self._handler = None
@@ -370,7 +430,8 @@ class _Engine:
             return f", uid {int.from_bytes(head[6:_UID_END], 'little'):#018x} (unverified)"
         return ""
 
-    def _entry(self, position: int, t: _Transfer, *, strict: bool) -> ModuleEntry:
+    def _entry(self, position: int, t: _Transfer, *, strict: bool, parent: int = -1,
+               parent_connector: int = 0) -> ModuleEntry:
         blob = t.blob
         assert blob is not None
         try:
@@ -384,25 +445,39 @@ class _Engine:
                     f"unverified header): its blob arrived intact (CRC-32C "
                     f"{t.info.fingerprint:#010x} matches) but is invalid: {err}") from err
             record, error = None, str(err)
+        topo = t.topology
         return ModuleEntry(position=position, node=t.node, uid=uid,
                            has_successor=t.info.has_successor, fingerprint=t.info.fingerprint,
-                           blob=blob, record=record, error=error, last_heard=time.monotonic())
+                           blob=blob, record=record, error=error, last_heard=time.monotonic(),
+                           parent=parent, parent_connector=parent_connector,
+                           outputs=topo.outputs if topo is not None else 1,
+                           occupied=topo.occupied if topo is not None
+                           else int(t.info.has_successor))
 
     # --- the chain -------------------------------------------------------------------
     def scan(self, *, declared_order: Sequence[int] | None = None, strict: bool = True,
              on_module: Callable[[ModuleEntry], None] | None = None) -> list[ModuleEntry]:
-        """RESET, then enumerate module after module until one reports no successor.
+        """RESET, then enumerate depth first until no occupied output connector is left.
+
+        After a module, the modules on its occupied output connectors in
+        connector order, each whole subtree before the next connector: for
+        connector c of node m, ENABLE_NEXT(m, c) and ASSIGN of the next node
+        (which tells the module it hangs on connector c of node m). A chain
+        gives the frames of protocol version 1 exactly.
 
         With ``declared_order`` the modules are addressed by uid in that order
-        (the fallback without an enable line) and the bus only confirms them.
+        (the fallback without an enable line, for chains) and the bus only
+        confirms them.
 
         :param strict: raise on a module whose blob arrives intact but does not
-            decode (else keep it, with ``record`` None, for the chain assembler
-            to report).
+            decode, or that reports a module on a connector its blob does not
+            describe (else keep it, for the chain assembler to report).
         :param on_module: called with each entry as soon as it is complete, and
-            again with an earlier entry whose successor flag changed.
+            again with an earlier entry whose occupied connectors changed.
         :raises BusTimeout: a module does not answer or its transfer fails.
-        :raises AssemblyError: duplicate uids; a declared order the bus refutes.
+        :raises AssemblyError: duplicate uids; a declared order the bus refutes;
+            a module that claims another place than the one it was enabled
+            through; (strict) a module on a connector its parent's blob lacks.
         :raises BlobError: (strict) a blob that arrived intact is invalid.
         :raises BusError: conflicting answers, or python-can failed.
         """
@@ -415,29 +490,41 @@ class _Engine:
         self._send(cp.encode_reset(self.session))
         attempts = self.timing.retries + 1
         entries: list[ModuleEntry] = []
-        position = 0
-        while True:
+        # Connectors still to visit, as (parent entry or None for the base, connector),
+        # the next one last.
+        pending: list[tuple[ModuleEntry | None, int]] = [(None, 0)]
+        while pending:
+            parent, connector = pending.pop()
+            position = len(entries)
             if position >= cp.MAX_MODULES:
                 raise BusError(f"more than {cp.MAX_MODULES} modules answer; node ids are exhausted")
             node = cp.NODE_MIN + position
+            parent_node = cp.BASE_NODE if parent is None else parent.node
+            serial = parent_node == node - 1 and connector == 0
             if declared is None:
-                def request(node=node) -> list[Frame]:
-                    frames = [] if node == cp.NODE_MIN else [
-                        cp.encode_node_command(cp.OP_ENABLE_NEXT, node - 1, self.session)]
-                    return frames + [cp.encode_node_command(cp.OP_ASSIGN, node, self.session)]
+                def request(node=node, parent_node=parent_node, connector=connector
+                            ) -> list[Frame]:
+                    frames = [] if parent_node == cp.BASE_NODE else [
+                        cp.encode_enable_next(parent_node, self.session, connector)]
+                    return frames + [cp.encode_assign(node, self.session, parent=parent_node,
+                                                      connector=connector)]
                 where = f"position {position} (node {node})"
+                if not serial:
+                    where += (f" on output connector {connector} of module {parent.uid:#018x} at "
+                              f"position {parent.position}")
             else:
                 uid = declared[position]
 
                 def request(node=node, uid=uid) -> list[Frame]:
                     return [cp.encode_assign_uid(node, uid)]
                 where = f"declared position {position} (uid {uid:#018x})"
-            watch = entries[-1].node if entries and declared is None else None
+            watch = (parent.node, connector) if parent is not None and declared is None else None
             t = self._exchange(node, request, streams=True, watch=watch)
             complete = t is not None and t.blob is not None
             if not complete:
                 if self.successor_gone:
-                    reason = "its predecessor reported its output connector empty"
+                    reason = ("its predecessor reported its output connector empty" if serial else
+                              f"its parent reported output connector {connector} empty")
                 elif t is None:
                     reason = f"no module answered after {attempts} attempts"
                 else:
@@ -445,31 +532,41 @@ class _Engine:
                     reason = (f"its blob transfer failed after {attempts} rounds ("
                               + (f"segments {missing} of {t.parts.count} missing" if missing
                                  else "CRC-32C mismatch") + ")" + self._uid_hint(t))
-                if not entries:
+                if parent is None:
                     hint = (": no module on the bus, or the first module is silent"
                             if t is None and declared is None else "")
                     raise BusTimeout(f"{where}: {reason}{hint}")
-                prev = entries[-1]
-                still = self._ask_info(prev.node)
+                still = self._ask_info(parent.node)
                 if still is None:
                     raise BusTimeout(
-                        f"{where}: {reason}; and module {prev.uid:#018x} at position "
-                        f"{prev.position} stopped answering too")
-                if not still.has_successor and declared is None:
-                    # Unplugged meanwhile: the chain now ends at its predecessor.
-                    prev.has_successor = False
-                    prev.last_heard = time.monotonic()
+                        f"{where}: {reason}; and module {parent.uid:#018x} at position "
+                        f"{parent.position} stopped answering too")
+                info, topo = still
+                occupied = topo.occupied if topo is not None else int(info.has_successor)
+                if declared is None and not occupied >> connector & 1:
+                    # Unplugged meanwhile: nothing hangs on that connector now.
+                    parent.set_occupied(occupied)
+                    parent.last_heard = time.monotonic()
                     if on_module is not None:
-                        on_module(prev)
-                    return entries
+                        on_module(parent)
+                    continue
                 if declared is not None:
                     raise BusTimeout(f"{where}: {reason}: the declared module is not on the bus, "
                                      f"or it is silent")
+                if serial and parent.outputs == 1:
+                    raise BusTimeout(
+                        f"{where}: {reason}, although module {parent.uid:#018x} at position "
+                        f"{parent.position} reports a successor: its enable line may be broken, "
+                        f"or the successor is silent")
                 raise BusTimeout(
-                    f"{where}: {reason}, although module {prev.uid:#018x} at position "
-                    f"{prev.position} reports a successor: its enable line may be broken, or "
-                    f"the successor is silent")
-            entry = self._entry(position, t, strict=strict)
+                    f"{where}: {reason}, although module {parent.uid:#018x} at position "
+                    f"{parent.position} reports something plugged into output connector "
+                    f"{connector}: its enable line (enable output {connector}) may be broken, "
+                    f"or the module plugged in there is silent")
+            entry = self._entry(position, t, strict=strict,
+                                parent=-1 if parent is None else parent.position,
+                                parent_connector=connector)
+            self._check_place(entry, t, parent, connector)
             for other in entries:
                 if other.uid == entry.uid:
                     raise AssemblyError(
@@ -477,12 +574,53 @@ class _Engine:
                         f"{entry.uid:#018x}; uids must be unique: unplug one of them")
             if declared is not None:
                 self._confirm(entry, declared)
+            if strict and entry.record is not None:
+                self._check_connectors(entry)
             entries.append(entry)
             if on_module is not None:
                 on_module(entry)
-            if not entry.has_successor:
-                return entries
-            position += 1
+            if declared is not None:
+                if entry.has_successor:
+                    pending.append((entry, 0))
+            else:
+                # Reversed, so that the lowest connector is visited first.
+                pending += [(entry, c) for c in reversed(entry.connectors)]
+        return entries
+
+    @staticmethod
+    def _check_place(entry: ModuleEntry, t: _Transfer, parent: ModuleEntry | None,
+                     connector: int) -> None:
+        """The module says it hangs where the controller enabled it (its TOPOLOGY, if any)."""
+        parent_node = cp.BASE_NODE if parent is None else parent.node
+        topo = t.topology
+        claimed = (topo.parent, topo.parent_connector) if topo is not None \
+            else (entry.node - 1, 0)
+        if claimed == (parent_node, connector):
+            return
+        through = ("the base connector" if parent is None else
+                   f"output connector {connector} of node {parent_node} (module "
+                   f"{parent.uid:#018x} at position {parent.position})")
+        has = ""
+        if parent is not None and parent.record is not None and claimed[0] == parent_node \
+                and claimed[1] >= parent.record.n_outputs:
+            has = (f", a connector that module does not have (its blob describes connectors "
+                   f"0..{parent.record.n_outputs - 1})")
+        raise AssemblyError(
+            f"module {entry.uid:#018x} at position {entry.position} (node {entry.node}) claims "
+            f"to hang on output connector {claimed[1]} of node {claimed[0]}{has}, but it was "
+            f"selected through {through}: its firmware or its wiring is faulty")
+
+    @staticmethod
+    def _check_connectors(entry: ModuleEntry) -> None:
+        """Every occupied output connector is one the module's blob describes."""
+        n_outputs = entry.record.n_outputs
+        extra = [c for c in entry.connectors if c >= n_outputs]
+        if extra:
+            raise AssemblyError(
+                f"module {entry.uid:#018x} at position {entry.position} (node {entry.node}) "
+                f"reports something plugged into output connector(s) {extra}, but its blob "
+                f"describes output connectors 0..{n_outputs - 1} only: the blob does not "
+                f"match the hardware ({entry.outputs} connectors)")
 
     @staticmethod
     def _confirm(entry: ModuleEntry, declared: Sequence[int]) -> None:
@@ -513,7 +651,8 @@ class _Engine:
         if t is None or t.blob is None:
             raise BusTimeout(f"module {entry.uid:#018x} at position {entry.position} (node "
                              f"{entry.node}): its blob changed, but fetching it again failed")
-        return self._entry(entry.position, t, strict=strict)
+        return self._entry(entry.position, t, strict=strict, parent=entry.parent,
+                           parent_connector=entry.parent_connector)
 
 
 def _open_can(interface: str, channel: str, bitrate: int, can_kwargs: dict | None) -> can.BusABC:
@@ -880,10 +1019,21 @@ class CanBus(ModuleBus):
 
     def _on_scanned(self, entry: ModuleEntry) -> None:
         with self._lock:
-            # A new entry, or an earlier one whose successor vanished: either way
-            # the chain ends with it for now.
-            self._entries = [e for e in self._entries if e.position < entry.position] + [entry]
+            # A new entry (the last in bus order so far), or an earlier one whose
+            # occupied connectors changed: drop what hung on the connectors now empty.
+            kept = [e for e in self._entries if e.position != entry.position]
+            self._entries = self._without_empty(kept, entry) + [entry]
+            self._entries.sort(key=lambda e: e.position)
         self._announce(entry)
+
+    @staticmethod
+    def _without_empty(entries: list[ModuleEntry], entry: ModuleEntry) -> list[ModuleEntry]:
+        """``entries`` without the subtrees on ``entry``'s connectors that are empty now."""
+        gone: set[int] = set()
+        for c in range(cp.MAX_OUTPUTS):
+            if not entry.occupied >> c & 1:
+                gone |= subtree(entries, entry.position, c)
+        return [e for e in entries if e.position not in gone]
 
     def _on_frame_during_scan(self, can_id: int, data: bytes) -> None:
         if can_id == cp.ID_BOOT and not data:
@@ -904,6 +1054,9 @@ class CanBus(ModuleBus):
         if can_id == cp.ID_BOOT and not data:
             self._schedule(self.boot_settle)  # a module was powered: enumerate once all have booted
             return
+        if cp.ID_TOPOLOGY_BASE < can_id <= cp.ID_TOPOLOGY_BASE + cp.NODE_MAX:
+            self._on_topology(can_id, data)
+            return
         got = cp.decode_heartbeat(can_id, data)
         if got is None:
             return
@@ -923,18 +1076,42 @@ class CanBus(ModuleBus):
                 return
             if fresh.record is None:
                 fresh.uid = entry.uid  # an invalid blob: keep the name the module had
-            fresh.has_successor = entry.has_successor
+            fresh.set_occupied(entry.occupied)
             with self._lock:
                 self._entries = [fresh if e is entry else e for e in self._entries]
             entry = fresh
-        if hb.has_successor != entry.has_successor:
-            entry.has_successor = hb.has_successor
-            if hb.has_successor:
-                self._schedule(0.0)  # something was plugged in after the tail
-            else:
-                with self._lock:  # unplugged: the chain ends here, now
-                    self._entries = [e for e in self._entries if e.position <= entry.position]
+        if not hb.topology and hb.has_successor != entry.has_successor:
+            # A single-output module: the flag is connector 0 (a TOPOLOGY follows otherwise).
+            self._occupied_changed(entry, int(hb.has_successor))
         self._announce(entry)
+
+    def _occupied_changed(self, entry: ModuleEntry, occupied: int) -> None:
+        """Connector detect of ``entry`` changed: a new module means enumerating again,
+        an emptied connector drops what hung on it, now."""
+        added = occupied & ~entry.occupied
+        with self._lock:
+            entry.set_occupied(occupied)
+            before = self._entries
+            self._entries = self._without_empty(before, entry)
+            gone = {e.position for e in before} - {e.position for e in self._entries}
+            # Modules after the removed subtree in bus order move up in the depth-first
+            # numbering (a chain loses its tail only, so nothing moves).
+            renumber = bool(gone) and any(e.position > min(gone) for e in self._entries)
+        if added or renumber:
+            self._schedule(0.0)  # something was plugged into a free connector, or renumber
+
+    def _on_topology(self, can_id: int, data: bytes) -> None:
+        got = cp.decode_topology(can_id, data)
+        if got is None:
+            return
+        node, topo = got
+        entry = self._by_node(node)
+        if entry is None or topo.session != self._engine.session:
+            return  # its heartbeat, just before, already asked for an enumeration
+        entry.last_heard = time.monotonic()
+        if topo.occupied != entry.occupied:
+            self._occupied_changed(entry, topo.occupied)
+            self._announce(entry)
 
 
 class _Fatal(Exception):

@@ -1,10 +1,10 @@
-"""``modrobot_can_scan``: enumerate the modules on a CAN bus and print the chain as JSON.
+"""``modrobot_can_scan``: enumerate the modules on a CAN bus and print the chain or tree as JSON.
 
 Usage::
 
     modrobot_can_scan --interface socketcan --channel can0 [--bitrate 1000000]
     modrobot_can_scan --sim ASSEMBLY.yaml [--loss P] [--corrupt P] [--seed N]
-                      [--silent POS] [--broken-enable POS]
+                      [--silent POS] [--broken-enable POS[:CONNECTOR],...]
     ... [--declared UID,UID,...] [--retries N] [--timeout S]
 
 With ``--sim`` the modules of the assembly file run as simulated firmware
@@ -12,8 +12,11 @@ With ``--sim`` the modules of the assembly file run as simulated firmware
 bus in this process, with the faults asked for. ``--declared`` addresses the
 modules by uid in that order (the fallback without an enable line).
 
-Prints one JSON object with, in this order: ``uids`` (hex, base first),
-``type_names``, ``configuration_id`` (as the topic backend computes it),
+Prints one JSON object with, in this order: ``uids`` (hex, in bus order: base
+first, depth first for a tree), ``type_names``, for a tree only ``parents``
+(each module's parent position, -1 for the base) and ``parent_connectors`` (a
+chain's report is unchanged), ``configuration_id`` (as the topic backend
+computes it),
 ``frames`` (enumeration frames the controller sent or received) and
 ``elapsed_s`` (wall time of the enumeration). Exit status 0 on success; 1 with
 a message naming the module and the reason when the enumeration fails; 2 for
@@ -50,7 +53,25 @@ def _probability(text: str) -> float:
 
 
 def _positions(text: str) -> frozenset[int]:
-    return frozenset(int(item) for item in text.split(",") if item.strip())
+    try:
+        return frozenset(int(item) for item in text.split(",") if item.strip())
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r}: comma-separated positions needed: {err}"
+                                         ) from err
+
+
+def _outputs(text: str) -> frozenset[tuple[int, int]]:
+    """``POS`` (its output connector 0) or ``POS:CONNECTOR``, comma-separated."""
+    out = set()
+    try:
+        for item in (i.strip() for i in text.split(",")):
+            if item:
+                position, _, connector = item.partition(":")
+                out.add((int(position), int(connector or 0)))
+    except ValueError as err:
+        raise argparse.ArgumentTypeError(f"{text!r}: comma-separated POS or POS:CONNECTOR "
+                                         f"needed: {err}") from err
+    return frozenset(out)
 
 
 def build_parser() -> argparse.ArgumentParser:
@@ -74,8 +95,9 @@ def build_parser() -> argparse.ArgumentParser:
     sim.add_argument("--seed", type=int, default=0, help="seed of the fault generator")
     sim.add_argument("--silent", type=_positions, default=frozenset(),
                      help="comma-separated positions of modules that never answer")
-    sim.add_argument("--broken-enable", type=_positions, default=frozenset(),
-                     help="comma-separated positions whose enable output is broken")
+    sim.add_argument("--broken-enable", type=_outputs, default=frozenset(),
+                     help="comma-separated enable outputs that are broken: POS (connector 0) "
+                          "or POS:CONNECTOR (positions in the assembly file's order)")
     return parser
 
 
@@ -99,10 +121,14 @@ def main(argv: Sequence[str] | None = None) -> int:
                 return 2
             interface = "virtual"
             channel = f"{PROG}-{os.getpid()}-{uuid.uuid4().hex[:8]}"
+            try:
+                faults = FaultConfig(loss=args.loss, corrupt=args.corrupt, seed=args.seed,
+                                     silent=args.silent, broken_enable=args.broken_enable)
+            except ValueError as err:
+                print(f"{PROG}: {err}", file=sys.stderr)
+                return 2
             modules = CanModuleSet(assembly, interface=interface, channel=channel,
-                                   bitrate=args.bitrate, faults=FaultConfig(
-                                       loss=args.loss, corrupt=args.corrupt, seed=args.seed,
-                                       silent=args.silent, broken_enable=args.broken_enable))
+                                   bitrate=args.bitrate, faults=faults)
         result = enumerate_chain(interface=interface, channel=channel, bitrate=args.bitrate,
                                  declared_order=args.declared, response_timeout=args.timeout,
                                  segment_timeout=args.timeout, retries=args.retries)
@@ -115,6 +141,11 @@ def main(argv: Sequence[str] | None = None) -> int:
     report = {
         "uids": [f"{m.record.uid:#018x}" for m in result.chain.modules],
         "type_names": [m.record.type_name for m in result.chain.modules],
+    }
+    if not result.chain.assembly().is_chain:
+        report["parents"] = [m.parent for m in result.chain.modules]
+        report["parent_connectors"] = [m.parent_connector for m in result.chain.modules]
+    report |= {
         "configuration_id": result.chain.configuration_id,
         "frames": result.stats.frames,
         "elapsed_s": result.elapsed_s,
