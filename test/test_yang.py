@@ -347,6 +347,39 @@ def test_cli_writes_a_loadable_assembly(tmp_path, cubes, capsys) -> None:
     assert "port axis 'q'" in capsys.readouterr().err
 
 
+# Example 3.7 (C3.6, Fig. 3.7): a passive base, an adapter (J_r2) and a prismatic joint (J_p3).
+AIM_3_7 = """
+aim:
+  - [[z, y],  0,       0,       0,       L_c1]
+  - [[-z, y], [z, x],  0,       0,       L_r1]
+  - [0,       [-x, y], [z, y],  0,       L_r1]
+  - [0,       0,       [-z, x], [z, x],  L_p2]
+  - [0,       0,       0,       [-y, z], L_c2]
+  - [J_f1,    J_r1,    J_r2,    J_p3]
+"""
+
+
+def test_example_3_7_passive_base_and_prismatic_chain(tmp_path, cubes) -> None:
+    path = tmp_path / "ex37.yaml"
+    path.write_text(AIM_3_7)
+    conv = aim_mod.aim_to_assembly(aim_mod.load_aim(path), cubes)
+    # The passive base L_c1 is the world; the first record is v1, mounted at dyad 1's
+    # io frame (C3.6: dyad 1 is R = I, d = 350 mm).
+    assert conv.module_rows == (1, 2, 3) and conv.joint_edges == (2, 3, 4)
+    assert conv.fixed_joints == (1,)
+    types, edges = read_aim(path)
+    robot = RobotModel(synthesize(conv.assembly))
+    # End pose at q = 0 derived in C3.6: R = [[0,0,1],[0,1,0],[-1,0,0]], p = (0, 787.5, 700) mm.
+    flange = robot.flange(np.zeros(3))
+    np.testing.assert_allclose(flange[:3, :3], [[0, 0, 1], [0, 1, 0], [-1, 0, 0]], atol=1e-12)
+    np.testing.assert_allclose(flange[:3, 3], [0, 0.7875, 0.700], atol=1e-12)
+    rng = np.random.default_rng(37)
+    for _ in range(10):
+        q = np.r_[rng.uniform(-3, 3, 2), rng.uniform(0, 0.1)]
+        np.testing.assert_allclose(robot.flange(q), poe_fk(types, edges, np.r_[0.0, q])[-1],
+                                   atol=1e-12)
+
+
 def _aim(rows) -> aim_mod.Aim:
     return aim_mod.Aim.from_yaml_dict({"name": "t", "aim": rows})
 
