@@ -422,3 +422,30 @@ def test_inspect_ik_bad_files_fail_with_message(tmp_path, spec: dict, message: s
     assert result.returncode == 2
     assert message in result.stderr, result.stderr
     assert result.stdout == ""
+
+
+# --- trees ---------------------------------------------------------------------------
+
+@pytest.mark.parametrize("seed", range(5))
+def test_tree_targets_on_two_flanges_share_the_torso_joint(seed: int) -> None:
+    """Pose of one arm's flange and position of the other's (docs/trees.md names), together."""
+    asm = load_assembly("config/assemblies/two_arm_torso.yaml")
+    robot = RobotModel(synthesize(asm))
+    ref = ReferenceArm(asm)
+    names = ref.flange_names()
+    assert names == robot.flange_names and len(names) == 2
+    lo = np.array([j.position_min for j in robot.dh.joints])
+    hi = np.array([j.position_max for j in robot.dh.joints])
+    q_true = np.random.default_rng(100 + seed).uniform(lo, hi)
+    poses = ref.flanges(q_true)
+    targets = [IKTarget.from_pose(poses[0], frame=names[0]),
+               IKTarget.from_pose(poses[1], frame=names[1], constrain="position")]
+    result = solve_ik(robot, targets, options=IKOptions(tolerance=1e-10))
+    assert result.success, result.message
+    reached = ref.flanges(result.q)
+    assert np.linalg.norm(reached[0][:3, 3] - poses[0][:3, 3]) < 1e-9
+    assert rotation_angle(reached[0][:3, :3], poses[0][:3, :3]) < 1e-9
+    assert np.linalg.norm(reached[1][:3, 3] - poses[1][:3, 3]) < 1e-9
+    # On a tree "flange" names no frame: the message lists the flanges to use.
+    with pytest.raises(ModelError, match="flange_"):
+        solve_ik(robot, IKTarget(position=poses[0][:3, 3]))
