@@ -61,12 +61,14 @@ class ServedModel:
                 "mass_matrix": self.robot.mass_matrix(q_, data=data).reshape(-1).tolist(),
                 "coriolis": self.robot.coriolis(q_, dq_, data=data).tolist()}
 
-    def kinematics(self, q: Sequence[float]) -> tuple[np.ndarray, list[np.ndarray], np.ndarray]:
-        """(world2flange of the first flange, all D-H frames, 6×N flange Jacobian) at ``q``."""
+    def kinematics(self, q: Sequence[float]
+                   ) -> tuple[list[np.ndarray], list[np.ndarray], np.ndarray]:
+        """(world2flange of every flange, all D-H frames, 6×N Jacobian of the first flange)
+        at ``q``; the flanges are in the order of ``robot.flange_names``."""
         q_ = self._vector(q, "q", empty_is_zero=False)
         data = self.robot.create_data()
         flanges, frames = self.robot.forward_kinematics(q_, data=data)
-        return flanges[0], frames, self.robot.jacobian(q_, data=data)
+        return flanges, frames, self.robot.jacobian(q_, data=data)
 
     def solve_ik(self, targets: Sequence[IKTarget], seed: Sequence[float],
                  options: IKOptions) -> IKResult:

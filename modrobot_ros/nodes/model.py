@@ -105,12 +105,14 @@ class ModelNode(Node):
             response.success, response.message = False, "no model yet: no complete chain received"
             return response
         try:
-            flange, frames, jacobian = served.kinematics(request.q)
+            flanges, frames, jacobian = served.kinematics(request.q)
         except ModRobotError as err:
             response.success, response.message = False, str(err)
             return response
         response.success, response.configuration_id = True, served.configuration_id
-        response.flange = pose_from_matrix(flange)
+        response.flange = pose_from_matrix(flanges[0])
+        response.flange_names = list(served.robot.flange_names)
+        response.flanges = [pose_from_matrix(t) for t in flanges]
         response.frame_names = [f"dh_{i}" for i in range(len(frames))]
         response.frames = [pose_from_matrix(t) for t in frames]
         response.jacobian = jacobian.reshape(-1).tolist()
