@@ -132,3 +132,24 @@ def test_inspect_reports_every_flange_of_a_tree() -> None:
     ref = ReferenceArm(quantized(asm))
     for got, want in zip(report["flange"], ref.flanges(q), strict=True):
         assert _close(got["pose"], want)
+
+
+def test_shipped_ik_examples(capsys) -> None:
+    """config/ik/*.yaml, as the README runs them; solutions checked with the reference FK."""
+    import json
+
+    from modrobot_ros.cli.inspect import main
+
+    config = TWO_ARMS.parents[1]
+    assert main([str(TWO_ARMS), "--ik", str(config / "ik" / "two_arm_torso.yaml")]) == 0
+    report = json.loads(capsys.readouterr().out)
+    ref = ReferenceArm(load_assembly(TWO_ARMS))
+    both, left = report["ik"]
+    assert both["success"] and left["success"]
+    left_hand, right_hand = ref.flanges(np.array(both["q"]))
+    assert np.linalg.norm(left_hand[:3, 3] - [-0.0042, 0.7383, 0.2]) < 1e-5
+    assert np.linalg.norm(right_hand[:3, 3] - [0.0092, -0.6886, 0.2]) < 1e-5
+    paper = config / "assemblies" / "paper_babac.yaml"
+    assert main([str(paper), "--ik", str(config / "ik" / "paper_babac.yaml")]) == 1
+    reach, far = json.loads(capsys.readouterr().out)["ik"]
+    assert reach["success"] and not far["success"]
