@@ -158,50 +158,65 @@ def wait_tracking(executor, probe: Probe, predicate, timeout: float, what: str, 
     assert predicate(), f"timed out after {timeout} s waiting for {what}"
 
 
-def _record_once(suite, probe, executor) -> tuple[np.ndarray, np.ndarray]:
+def record_motion(suite, probe, executor, goal: list[float]
+                  ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Home to 0, move to ``goal`` in 1 s and record 2 s of tracking.
+
+    :return: (reference time, error norm |q_r - q| with the true q, the last true q).
+    :raises Interrupted: if the controller leaves TRACKING on the way.
+    """
+    nq = len(goal)
     # Home to q = 0 first (the arm hung under zero torque before the controller took it).
-    result = call(executor, probe.move_to, MoveTo.Request(positions=[0.0] * 5, duration=0.5))
+    result = call(executor, probe.move_to, MoveTo.Request(positions=[0.0] * nq, duration=0.5))
     assert result.success, result.message
     wait(executor, lambda: probe.state.state == ControllerState.TRACKING
          and probe.state.reference_time < 0.4, 10.0, "homing to start", suite)
     wait_tracking(executor, probe, lambda: 1.0 <= probe.state.reference_time, 30.0, "homing",
                   suite)
     probe.states.clear()
-    result = call(executor, probe.move_to, MoveTo.Request(positions=Q_FINAL, duration=1.0))
+    result = call(executor, probe.move_to, MoveTo.Request(positions=list(goal), duration=1.0))
     assert result.success, result.message
     wait(executor, lambda: probe.state.state == ControllerState.TRACKING
          and probe.state.reference_time < 0.4, 10.0, "the motion to start", suite)
     # States of the homing reference may still be in flight: the new one restarts at 0.
     wait_tracking(executor, probe, lambda: any(
         s.state == ControllerState.TRACKING and s.reference_time >= 2.0
-        and abs(np.array(s.q_ref)[0] - Q_FINAL[0]) < 1e-12 for s in probe.states), 60.0,
+        and abs(np.array(s.q_ref)[0] - goal[0]) < 1e-12 for s in probe.states), 60.0,
         "2 s of tracking", suite)
     start = next(i for i, s in enumerate(probe.states) if s.reference_time < 0.5)
     probe.states[:] = probe.states[start:]
     # The executor serves one callback at a time: let the true states catch up.
     last = max(s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in probe.states)
     wait(executor, lambda: max(probe.truth, default=0) >= last, 30.0, "the true states", suite)
-    rows = []
+    rows, final = [], None
     for s in probe.states:
         stamp = s.header.stamp.sec * 10**9 + s.header.stamp.nanosec
         if s.state == ControllerState.TRACKING and stamp in probe.truth and s.reference_time <= 2.0:
             rows.append((s.reference_time, np.linalg.norm(np.array(s.q_ref) - probe.truth[stamp])))
+            final = probe.truth[stamp]
     assert len(rows) > 1000, f"only {len(rows)} samples were recorded"
     t, e = np.array(rows).T
-    return t, e
+    return t, e, final
+
+
+def track(suite, probe, executor, goal: list[float]) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """:func:`record_motion` once the controller holds the arm, repeated if interrupted."""
+    nq = len(goal)
+    wait(executor, lambda: holding(probe, nq), 60.0, "the controller to hold the arm", suite)
+    reasons = []
+    for _ in range(MAX_ATTEMPTS):
+        try:
+            return record_motion(suite, probe, executor, goal)
+        except Interrupted as why:
+            reasons.append(str(why))
+            wait(executor, lambda: holding(probe, nq), 30.0, "the controller to hold again", suite)
+    raise AssertionError(f"the motion was interrupted {MAX_ATTEMPTS} times: {reasons}")
 
 
 def track_section_iv(suite, probe, executor) -> tuple[np.ndarray, np.ndarray]:
     """Home, send the Section IV goal and record 2 s; returns (reference_time, error norm)."""
-    wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
-    reasons = []
-    for _ in range(MAX_ATTEMPTS):
-        try:
-            return _record_once(suite, probe, executor)
-        except Interrupted as why:
-            reasons.append(str(why))
-            wait(executor, lambda: holding(probe, 5), 30.0, "the controller to hold again", suite)
-    raise AssertionError(f"the motion was interrupted {MAX_ATTEMPTS} times: {reasons}")
+    t, e, _ = track(suite, probe, executor, Q_FINAL)
+    return t, e
 
 
 def test_discovered_model_equals_direct_synthesis(suite_factory) -> None:

@@ -13,16 +13,13 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from modrobot_msgs.msg import ControllerState
-from modrobot_msgs.srv import MoveTo
 from modrobot_ros import codec, experiments
 from modrobot_ros.assembly import Assembly
 from modrobot_ros.library import load_assembly
 from modrobot_ros.model import RobotModel
 from modrobot_ros.nodes.conversions import model_from_msg
 from reference_model import ReferenceArm
-from test_suite_e2e import (MAX_ATTEMPTS, Interrupted, call, holding, suite_factory,  # noqa: F401
-                            wait, wait_tracking)
+from test_suite_e2e import suite_factory, track, wait  # noqa: F401
 
 TREE = "config/assemblies/two_arm_torso.yaml"
 GOAL = [0.3, 0.4, -0.5, 0.1, -0.4, 0.6, 0.05]
@@ -35,37 +32,6 @@ def _quantized_tree() -> Assembly:
     asm = load_assembly(TREE)
     return Assembly.tree([codec.quantize(m) for m in asm.modules], asm.parents,
                          asm.parent_connectors, world2base=asm.world2base, gravity=asm.gravity)
-
-
-def _record_once(suite, probe, executor) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    result = call(executor, probe.move_to, MoveTo.Request(positions=[0.0] * NQ, duration=0.5))
-    assert result.success, result.message
-    wait(executor, lambda: probe.state.state == ControllerState.TRACKING
-         and probe.state.reference_time < 0.4, 10.0, "homing to start", suite)
-    wait_tracking(executor, probe, lambda: 1.0 <= probe.state.reference_time, 30.0, "homing",
-                  suite)
-    probe.states.clear()
-    result = call(executor, probe.move_to, MoveTo.Request(positions=GOAL, duration=1.0))
-    assert result.success, result.message
-    wait(executor, lambda: probe.state.state == ControllerState.TRACKING
-         and probe.state.reference_time < 0.4, 10.0, "the motion to start", suite)
-    wait_tracking(executor, probe, lambda: any(
-        s.state == ControllerState.TRACKING and s.reference_time >= 2.0
-        and abs(np.array(s.q_ref)[0] - GOAL[0]) < 1e-12 for s in probe.states), 60.0,
-        "2 s of tracking", suite)
-    start = next(i for i, s in enumerate(probe.states) if s.reference_time < 0.5)
-    probe.states[:] = probe.states[start:]
-    last = max(s.header.stamp.sec * 10**9 + s.header.stamp.nanosec for s in probe.states)
-    wait(executor, lambda: max(probe.truth, default=0) >= last, 30.0, "the true states", suite)
-    rows, final = [], None
-    for s in probe.states:
-        stamp = s.header.stamp.sec * 10**9 + s.header.stamp.nanosec
-        if s.state == ControllerState.TRACKING and stamp in probe.truth and s.reference_time <= 2.0:
-            rows.append((s.reference_time, np.linalg.norm(np.array(s.q_ref) - probe.truth[stamp])))
-            final = probe.truth[stamp]
-    assert len(rows) > 1000, f"only {len(rows)} samples were recorded"
-    t, e = np.array(rows).T
-    return t, e, final
 
 
 def test_two_arm_torso_is_discovered_modelled_and_tracked(suite_factory) -> None:  # noqa: F811
@@ -94,17 +60,7 @@ def test_two_arm_torso_is_discovered_modelled_and_tracked(suite_factory) -> None
         for got, want in zip(served.flange_poses(q), ref.flanges(q), strict=True):
             assert np.max(np.abs(got - want)) <= 1e-9
     # The unchanged controller holds the tree and tracks a 7-joint goal.
-    wait(executor, lambda: holding(probe, NQ), 60.0, "the controller to hold the tree", suite)
-    reasons = []
-    for _ in range(MAX_ATTEMPTS):
-        try:
-            t, e, final = _record_once(suite, probe, executor)
-            break
-        except Interrupted as why:
-            reasons.append(str(why))
-            wait(executor, lambda: holding(probe, NQ), 30.0, "the controller to hold again", suite)
-    else:
-        raise AssertionError(f"the motion was interrupted {MAX_ATTEMPTS} times: {reasons}")
+    t, e, final = track(suite, probe, executor, GOAL)
     # Through ROS in lockstep the loop is the in-process 1 kHz loop: the same
     # computed torque on the same plant, simulated without ROS, bounds it.
     inproc = experiments.run_section_iv(robot, robot, "computed_torque", kp=np.full(NQ, 250.0),
