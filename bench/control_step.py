@@ -20,7 +20,12 @@ hold position and moving, so the whole law is computed):
 * ``callback``: the node's whole joint-state callback (``_on_joint_state``):
   the step plus filling and publishing the effort command and ``~/state``
   (no subscriber, so the middleware's delivery cost is not in it; that is
-  ``bench/loop_latency.py``'s question).
+  ``bench/loop_latency.py``'s question);
+* ``tracking``: the step of a second node that is following the paper's
+  quintic (``move_to``, sampled inside the motion): the step plus evaluating
+  the reference, which the bare step does not do, so its ratio to the bare
+  step is an upper bound of what the target is about, printed for
+  information.
 
 Before timing, the bench checks that the step's effort equals the bare step's
 to 1e-12 N·m (same law, same numbers). Every candidate is timed as the mean of
@@ -91,7 +96,8 @@ def setup(robot: RobotModel, law: str, rng: np.random.Generator, context, *,
     """The node armed at q_hold, a joint state off it, and the bare step on the same numbers.
 
     :param check: assert that the step's effort equals the bare step's and is not clipped.
-    :return: the node and the candidates ``{"bare", "step", "callback"}``.
+    :return: the nodes (destroy them all; the first is the holding one) and the
+        candidates ``{"bare", "step", "callback", "tracking"}``.
     """
     from rclpy.parameter import Parameter
     from sensor_msgs.msg import JointState
@@ -105,20 +111,32 @@ def setup(robot: RobotModel, law: str, rng: np.random.Generator, context, *,
     kd = np.full(n, KD)
     if law == "pd_gravity":
         kd = control.limit_gains(robot, q_hold, law, kp, kd, DT)
-    node = ControllerNode(context=context, parameter_overrides=[
-        Parameter("control_law", value=law), Parameter("kd", value=[float(v) for v in kd]),
-        Parameter("state_timeout_ms", value=1e9)])
-    node._on_model(model_to_msg(robot.dh, "bench", node.get_clock().now().to_msg()))
     names = robot.joint_names
     arm = JointState(name=names, position=q_hold.tolist(), velocity=[0.0] * n)
     arm.header.stamp.sec = 1
-    node._on_joint_state(arm)  # arms the controller: HOLDING at q_hold
-    assert node.core.state.name == "HOLDING", node.core.message
+    nodes = []
+    for namespace in ("holding", "tracking"):  # (one logger name per node)
+        node = ControllerNode(context=context, namespace=namespace, parameter_overrides=[
+            Parameter("control_law", value=law), Parameter("kd", value=[float(v) for v in kd]),
+            Parameter("state_timeout_ms", value=1e9)])
+        nodes.append(node)
+        node._on_model(model_to_msg(robot.dh, "bench", node.get_clock().now().to_msg()))
+        node._on_joint_state(arm)  # arms the controller: HOLDING at q_hold
+        assert node.core.state.name == "HOLDING", node.core.message
+    node, tracker = nodes
+    # A 10 s quintic from q_hold, sampled at 5 s (inside it, never at a waypoint).
+    q_goal = np.clip(q_hold + 0.05, [j.position_min for j in robot.dh.joints],
+                     [j.position_max for j in robot.dh.joints])
+    assert tracker.core.move_to(q_goal, 10.0)[0]
     q = q_hold + rng.uniform(-0.01, 0.01, n)
     dq = rng.uniform(-0.2, 0.2, n)
     msg = JointState(name=names, position=q.tolist(), velocity=dq.tolist(), effort=[0.0] * n)
     msg.header.stamp.sec = 2
     node._on_joint_state(msg)
+    moving = JointState(name=names, position=q.tolist(), velocity=dq.tolist(), effort=[0.0] * n)
+    moving.header.stamp.sec = 6
+    tracker._on_joint_state(moving)
+    assert tracker.core.state.name == "TRACKING" and tracker.core.reason.name == "TRACKING"
 
     model, data, friction = robot.pin_model, robot.create_data(), robot.friction
     q_r, dq_r, ddq_r = q_hold.copy(), np.zeros(n), np.zeros(n)
@@ -137,11 +155,14 @@ def setup(robot: RobotModel, law: str, rng: np.random.Generator, context, *,
     def callback():
         node._on_joint_state(msg)
 
+    def tracking():
+        return tracker._update(moving)
+
     if check:
         effort = step().effort
         assert np.max(np.abs(effort - bare())) <= EFFORT_TOL, (effort, bare())
         assert np.all(np.abs(effort) < node.core.effort_limits), "clipped: pick another state"
-    return node, {"bare": bare, "step": step, "callback": callback}
+    return nodes, {"bare": bare, "step": step, "callback": callback, "tracking": tracking}
 
 
 def operations(n: int = 7) -> list[tuple[str, str, float]]:
@@ -154,10 +175,27 @@ def operations(n: int = 7) -> list[tuple[str, str, float]]:
     import timeit
 
     from modrobot_ros.controller import ControlOutput, Reason, State
+    from modrobot_ros.trajectory import quintic
 
-    x = np.random.default_rng(SEED).uniform(-1.0, 1.0, n)
+    rng = np.random.default_rng(SEED)
+    x = rng.uniform(-1.0, 1.0, n)
     lim = np.full(n, 20.0)
     neg = -lim
+    clip_free = 20.0 ** 2
+    # A joint state as a message holds it, and the buffers the step reads it into.
+    position = array.array("d", rng.uniform(-1.0, 1.0, n))
+    identity = np.arange(n)
+    buffer = np.zeros(6 * n)
+    q_view = memoryview(buffer[4 * n:5 * n])
+    # The linear terms of PD+g: elementwise as the bare step, or one product
+    # with the controller's (2N x 6N) gain matrix on x = [q_r, dq_r, ddq_r, g, q, dq].
+    q_r, dq_r, q, dq, kp, kd = (rng.uniform(-1.0, 1.0, n) for _ in range(6))
+    gain = np.asfortranarray(rng.uniform(-1.0, 1.0, (2 * n, 6 * n)))
+    y = np.zeros(2 * n)
+    out = np.zeros(n)
+    # The paper's quintic, sampled inside the motion.
+    reference = quintic(np.zeros(n), x, 1.0)
+    sampled = np.zeros(3 * n)
 
     @dataclasses.dataclass(frozen=True)
     class FrozenOutput:  # ControlOutput as it was before issue 5
@@ -177,20 +215,42 @@ def operations(n: int = 7) -> list[tuple[str, str, float]]:
         out.frombytes(np.asarray(x, dtype=np.float64).tobytes())
         return out
 
+    def copy_in():
+        q_view[:] = position
+
     args = (x, State.HOLDING, "", x, x, x, 0.0, x, x, Reason.HOLDING)
     groups = [
+        ("joint state into model order", [
+            ("np.asarray(a, float)[perm]", lambda: np.asarray(position, np.float64)[identity]),
+            ("memoryview slice copy [used]", copy_in),
+        ]),
         ("finiteness check", [
             ("np.all(np.isfinite(x))", lambda: np.all(np.isfinite(x))),
             ("np.isfinite(x).all()", lambda: np.isfinite(x).all()),
             ("math.isfinite(x.dot(x)) [used]", lambda: math.isfinite(x.dot(x))),
         ]),
+        ("linear terms of the law", [
+            ("kp * (q_r - q) + kd * (dq_r - dq)", lambda: kp * (q_r - q) + kd * (dq_r - dq)),
+            ("gain.dot(x, y), (2N x 6N) [used]", lambda: gain.dot(buffer, y)),
+        ]),
+        ("output argument", [
+            ("np.add(a, b, out=c)", lambda: np.add(q, dq, out=out)),
+            ("np.add(a, b, c) [used]", lambda: np.add(q, dq, out)),
+        ]),
+        ("quintic reference", [
+            ("PiecewiseQuintic.sample(t)", lambda: reference.sample(0.3)),
+            ("sample_into(t, out) [used]", lambda: reference.sample_into(0.3, sampled)),
+        ]),
         ("effort clip", [
             ("np.clip(x, -lim, lim)", lambda: np.clip(x, neg, lim)),
-            ("x.clip(neg, lim, out=x) [used]", lambda: x.clip(neg, lim, out=x)),
+            ("x.clip(neg, lim, x) [if needed]", lambda: x.clip(neg, lim, x)),
+            ("x.dot(x) <= min(lim)**2 [used]", lambda: x.dot(x) <= clip_free),
         ]),
         ("building the output", [
             ("frozen dataclass", lambda: FrozenOutput(*args)),
-            ("NamedTuple ControlOutput [used]", lambda: ControlOutput(*args)),
+            ("NamedTuple ControlOutput", lambda: ControlOutput(*args)),
+            ("tuple.__new__(ControlOutput, ..) [used]",
+             lambda: tuple.__new__(ControlOutput, args)),
         ]),
         ("array into a message field", [
             ("array.array('d', x)", lambda: array.array("d", x)),
@@ -215,7 +275,9 @@ def main(argv: list[str] | None = None) -> None:
     import rclpy.logging
     from rclpy.context import Context
 
-    rclpy.logging.set_logger_level("modrobot_controller", rclpy.logging.LoggingSeverity.WARN)
+    for namespace in ("holding", "tracking"):
+        rclpy.logging.set_logger_level(f"{namespace}.modrobot_controller",
+                                       rclpy.logging.LoggingSeverity.WARN)
     print(f"control step: median of {args.batches} interleaved batches of {args.batch} calls; "
           f"pin {pin.__version__}, numpy {np.__version__}")
     print(f"machine: {os.cpu_count()} cores, load average "
@@ -229,7 +291,7 @@ def main(argv: list[str] | None = None) -> None:
     try:
         for law in ("computed_torque", "pd_gravity"):
             for size, robot in robots.items():
-                node, fns = setup(robot, law, rng, ctx)
+                nodes, fns = setup(robot, law, rng, ctx)
                 try:
                     samples = {name: [] for name in fns}
                     for fn in fns.values():  # warm-up
@@ -238,21 +300,23 @@ def main(argv: list[str] | None = None) -> None:
                         for name, fn in fns.items():
                             samples[name].append(batch_time(fn, args.batch))
                 finally:
-                    node.destroy_node()
+                    for node in nodes:
+                        node.destroy_node()
                 med = {name: statistics.median(v) * 1e6 for name, v in samples.items()}
                 rows.append((law, size, med))
     finally:
         rclpy.try_shutdown(context=ctx)
         ctx.destroy()
     print(f"\n{'law':>16} {'modules':>7} {'bare us':>8} {'step us':>8} {'step/bare':>9} "
-          f"{'callback us':>11} {'callback/bare':>13}")
+          f"{'callback us':>11} {'callback/bare':>13} {'tracking us':>11} {'tracking/bare':>13}")
     for law, size, med in rows:
         print(f"{law:>16} {size:>7} {med['bare']:>8.2f} {med['step']:>8.2f} "
               f"{med['step'] / med['bare']:>9.2f} {med['callback']:>11.2f} "
-              f"{med['callback'] / med['bare']:>13.2f}")
+              f"{med['callback'] / med['bare']:>13.2f} {med['tracking']:>11.2f} "
+              f"{med['tracking'] / med['bare']:>13.2f}")
     print("\nper-operation costs (best of 7 x 20000 calls, 7 joints), us:")
     for group, label, cost in operations():
-        print(f"  {group:<28} {label:<34} {cost:6.3f}")
+        print(f"  {group:<28} {label:<40} {cost:6.3f}")
     worst = max(med["step"] / med["bare"] for _, _, med in rows)
     verdict = "met" if worst <= 1.5 else "NOT met"
     print(f"\nworst step/bare ratio {worst:.2f} (target <= 1.5: {verdict})")

@@ -63,7 +63,9 @@ def main(argv: list[str] | None = None) -> None:
 
     from modrobot_ros.nodes.conversions import model_to_msg
 
-    rclpy.logging.set_logger_level("modrobot_controller", rclpy.logging.LoggingSeverity.WARN)
+    for namespace in ("holding", "tracking"):  # setup()'s two nodes
+        rclpy.logging.set_logger_level(f"{namespace}.modrobot_controller",
+                                       rclpy.logging.LoggingSeverity.WARN)
     print(f"scaling: random chains (seed {SEED}), medians; synthesis of {args.repeats} runs, "
           f"steps of {args.batches} interleaved batches of {args.batch} calls")
     print(f"machine: {os.cpu_count()} cores, load average "
@@ -81,7 +83,8 @@ def main(argv: list[str] | None = None) -> None:
             synthesis = median_time(lambda: build_served_model(
                 blobs, parents, configuration_id="bench"), args.repeats)
             robot = RobotModel(synthesize(chain))
-            node, fns = setup(robot, "computed_torque", rng, ctx, check=False)
+            nodes, fns = setup(robot, "computed_torque", rng, ctx, check=False)
+            node = nodes[0]
             try:
                 samples = {"bare": [], "step": []}
                 for name in samples:
@@ -93,7 +96,8 @@ def main(argv: list[str] | None = None) -> None:
                 msg = model_to_msg(robot.dh, "bench", node.get_clock().now().to_msg())
                 set_up = median_time(lambda: node._on_model(msg), max(3, args.repeats // 3))
             finally:
-                node.destroy_node()
+                for each in nodes:
+                    each.destroy_node()
             bare, step = (statistics.median(samples[k]) * 1e6 for k in ("bare", "step"))
             rows.append((n, synthesis * 1e3, set_up * 1e3, bare, step))
             print(f"  {n} modules done", flush=True)

@@ -54,6 +54,7 @@ from __future__ import annotations
 
 import enum
 import math
+import sys
 from dataclasses import dataclass
 from typing import NamedTuple, Sequence
 
@@ -194,6 +195,7 @@ class Reason(str, enum.Enum):
 
 _EMPTY = np.zeros(0)
 _EMPTY.setflags(write=False)
+_new_tuple = tuple.__new__
 
 
 def _vector(values: Sequence[float]) -> np.ndarray:
@@ -210,9 +212,173 @@ def _all_finite(x: np.ndarray) -> bool:
     of huge finite values, are the entries checked one by one. Three times
     faster than ``np.isfinite(x).all()`` on a joint vector and six times
     faster than ``np.all(np.isfinite(x))`` (``bench/control_step.py``,
-    "finiteness check"), and it runs three times per step.
+    "finiteness check"). The step's usual path makes the same test inline
+    on its buffers; this one serves the path that checks the rules one by one.
     """
     return math.isfinite(x.dot(x)) or bool(np.isfinite(x).all())
+
+
+class _Workspace:
+    """The preallocated buffers and matrices of one model's control step.
+
+    Made from a model as Pinocchio makes ``Data`` from a ``Model``: the model
+    describes, this computes. Its arrays are overwritten on every step, so a
+    step runs a fixed handful of numpy and Pinocchio calls, each on a whole
+    buffer: in CPython a numpy call on a joint vector costs 0.25-0.5 µs
+    however short the vector, so the number of calls is the cost
+    (``bench/control_step.py``, per-operation table).
+
+    One buffer ``b`` (10N) is laid out so that each operand of the step is a
+    contiguous slice of it::
+
+        b = [q_r | dq_r | ddq_r | g | q | dq | effort | e | v | F dq]
+             |---------------- x ---------------|
+
+    * the reference ``[q_r | dq_r | ddq_r]`` is written by one copy (holding)
+      or one matrix product (tracking,
+      :meth:`~modrobot_ros.trajectory.PiecewiseQuintic.sample_into`);
+    * the joint state goes into ``[q | dq]`` through memoryviews (a tenth of
+      the cost of numpy's slice assignment), or through ``raw`` and one
+      ``take`` when its names are in another order;
+    * one dot product ``[q | dq] · [q | dq]`` tests q and dq for finiteness
+      (a NaN or an infinity anywhere makes it non-finite) before anything is
+      computed from them;
+    * one matrix-vector product ``gain @ x`` gives every linear term of the
+      law and the error ``e = q_r - q``, and one Pinocchio call the rest;
+    * one dot product ``effort · effort`` tests the effort and, when it is at
+      most the smallest effort limit squared (``clip_free``), also shows that
+      the effort needs no clip: the clip then runs only when it can change
+      something.
+
+    The law's rows (all blocks N×N diagonal; F is the viscous friction FJ):
+
+    * computed torque, output ``[e | v | F dq]``::
+
+          v = ddq_r + Kp (q_r - q) + Kd (dq_r - dq)  as  I ddq_r + Kp q_r + Kd dq_r - Kp q - Kd dq
+          effort = rnea(q, dq, v) + F dq             (NE_mod, RobotModel.inverse_dynamics)
+
+    * PD+g, ``g = g(q)`` written into ``x`` first, output ``[effort | e]``::
+
+          effort = Kp q_r + Kd dq_r - Kp q - Kd dq + I g
+
+    The row of ``e`` has ones and minus ones only, so ``e`` is exactly the
+    rounded ``q_r - q``. Expanding ``Kp (q_r - q)`` into ``Kp q_r - Kp q``
+    rounds differently, by about Kp |q| eps (1e-13 N·m for Kp = 250, |q| < 2):
+    far below what the efforts are checked to (``bench/control_step.py``
+    asserts 1e-12 N·m against the bare law). Equal inputs gave equal bits
+    from this BLAS product at every buffer alignment tried (offsets of 0-7
+    doubles, 3-20 joints), which the bit-for-bit test of a permuted joint
+    state relies on. The product is dense, (2N or 3N) × 6N: at 5-7 joints it
+    is one 0.3-0.4 µs call where the bare law makes six elementwise ones
+    (1.4 µs); it costs as much as those six at about 20 joints and 4 µs at 50
+    (docs/PERFORMANCE.md, "Control loop (issue 5)").
+
+    :param robot: the model. :param law: the control law.
+    :param kp, kd: per-joint gains, shape (N,). :param limits: effort limits, shape (N,).
+    """
+
+    def __init__(self, robot: RobotModel, law: ControlLaw, kp: np.ndarray, kd: np.ndarray,
+                 limits: np.ndarray) -> None:
+        n = robot.nq
+        self.n = n
+        self.computed_torque = law is ControlLaw.COMPUTED_TORQUE
+        self.model = robot.pin_model
+        self.data = robot.create_data()
+        b = self.b = np.zeros(10 * n)
+
+        def block(k: int, m: int = 1) -> np.ndarray:
+            return b[k * n:(k + m) * n]
+
+        self.x = block(0, 6)
+        self.reference = block(0, 3)
+        self.q_r, self.dq_r = block(0), block(1)
+        self.g_in = memoryview(block(3))
+        self.state, self.q, self.dq = block(4, 2), block(4), block(5)
+        self.effort, self.error = block(6), block(7)
+        self.v, self.friction_dq = block(8), block(9)
+        # [q_hold | 0 | 0], copied into the reference while holding.
+        self.hold = np.zeros(3 * n)
+        self.reference_view = memoryview(self.reference)
+        self.hold_view = memoryview(self.hold)
+        # Where the joint state's q and dq go: straight into b when its names
+        # are in the model's order, else into `raw`, permuted into b by `take`.
+        self.raw = np.zeros(2 * n)
+        self.identity = True
+        self.index = np.arange(2 * n)
+        self._direct = (memoryview(self.q), memoryview(self.dq))
+        self._staged = (memoryview(self.raw[:n]), memoryview(self.raw[n:]))
+        self.q_in, self.dq_in = self._direct
+
+        eye, kp_m, kd_m = np.eye(n), np.diag(kp), np.diag(kd)
+        rows = 3 if self.computed_torque else 2
+        gain = np.zeros((rows * n, 6 * n))
+        # Row blocks: the output slice of b (below); column blocks: those of x.
+        e_rows = gain[:n] if self.computed_torque else gain[n:]
+        e_rows[:, :n], e_rows[:, 4 * n:5 * n] = eye, -eye
+        law_rows = gain[n:2 * n] if self.computed_torque else gain[:n]
+        law_rows[:, :n], law_rows[:, n:2 * n] = kp_m, kd_m
+        law_rows[:, 4 * n:5 * n], law_rows[:, 5 * n:] = -kp_m, -kd_m
+        if self.computed_torque:
+            law_rows[:, 2 * n:3 * n] = eye
+            gain[2 * n:, 5 * n:] = np.diag(robot.friction)
+            self.y = block(7, 3)   # [e | v | F dq]
+        else:
+            law_rows[:, 3 * n:4 * n] = eye
+            self.y = block(6, 2)   # [effort | e]
+        self.gain = gain
+        self.limits = limits
+        self.neg_limits = -limits
+        # effort · effort <= min(limit)² shows every |effort_j| within its
+        # limit. The margin (1e-9 relative) is far above the rounding of a dot
+        # product of N terms; min(..., max float) keeps an infinite square
+        # from admitting an infinite effort.
+        smallest = float(limits.min()) * (1.0 - 1e-9)
+        self.clip_free = min(smallest * smallest, sys.float_info.max)
+
+    def set_permutation(self, perm: np.ndarray) -> None:
+        """Joint states come in the order where ``names[perm]`` is the model's order."""
+        n = self.n
+        self.identity = bool(np.array_equal(perm, np.arange(n)))
+        self.index = np.concatenate([perm, perm + n]).astype(np.intp)
+        self.q_in, self.dq_in = self._direct if self.identity else self._staged
+
+    def read_state(self, q: Sequence[float], dq: Sequence[float]) -> bool:
+        """Copy a joint state (any float sequences) into ``[q | dq]``, in the model's order.
+
+        :return: False if ``q`` or ``dq`` does not have N entries.
+        """
+        try:
+            # A buffer of N float64 (a message's array.array, a numpy array).
+            self.q_in[:] = q
+            self.dq_in[:] = dq
+        except (TypeError, ValueError):
+            # Lists, other dtypes or shapes: through numpy, as before issue 5.
+            q, dq = _vector(q), _vector(dq)
+            if q.shape != (self.n,) or dq.shape != (self.n,):
+                return False
+            self.raw[:self.n], self.raw[self.n:] = q, dq
+            self.raw.take(self.index, None, self.state)
+            return True
+        if not self.identity:
+            self.raw.take(self.index, None, self.state)
+        return True
+
+    def set_hold(self, q_hold: np.ndarray) -> None:
+        self.hold[:self.n] = q_hold
+
+    def law(self) -> np.ndarray:
+        """The effort (unclipped) and the error into ``b``, from the reference and state there.
+
+        :return: the ``effort`` view of ``b``.
+        """
+        if self.computed_torque:
+            self.gain.dot(self.x, self.y)
+            np.add(pin.rnea(self.model, self.data, self.q, self.dq, self.v), self.friction_dq,
+                   self.effort)
+        else:
+            self.g_in[:] = pin.computeGeneralizedGravity(self.model, self.data, self.q)
+            self.gain.dot(self.x, self.y)
+        return self.effort
 
 
 class ControlOutput(NamedTuple):
@@ -232,8 +398,14 @@ class ControlOutput(NamedTuple):
         cannot be mapped).
     :ivar reason: the :class:`Reason` for ``state``.
 
+    The arrays that :meth:`ControllerCore.update` returns are views of the
+    controller's workspace, overwritten by its next step (copy them to keep
+    them); they never alias the caller's arrays.
+
     A named tuple rather than a frozen dataclass: it is made once per control
-    step, and a frozen dataclass takes 1 µs longer to build (``bench/control_step.py``,
+    step, and a frozen dataclass takes 1 µs longer to build; the step builds it
+    with ``tuple.__new__``, which skips the named tuple's Python-level
+    ``__new__`` and takes half the time again (``bench/control_step.py``,
     "building the output").
     """
 
@@ -267,13 +439,13 @@ class ControllerCore:
         self.config = ControllerConfig() if config is None else config
         self.law = ControlLaw(self.config.control_law)
         self._robot: RobotModel | None = None
-        self._data = None
-        self._zeros = _EMPTY  # the zero reference velocity and acceleration while holding
+        self._ws: _Workspace | None = None  # the step's buffers, per model and gains
         self._configuration_id = ""
         self._kp = self._kd = self._limits = self._neg_limits = _EMPTY
         # Bus status: None until the first one (then the model is trusted).
         self._bus_complete: bool | None = None
         self._bus_id = ""
+        self._bus_ok = True  # _bus_matches(), kept for the step by the three setters
         # Per model: the gain check result; a fault message makes FAULT sticky.
         self._checked = False
         self._fault = ""
@@ -287,9 +459,9 @@ class ControllerCore:
         # when it matched) and its receive time on the `now` clock.
         self._last_stamp: float | None = None
         self._last_q: np.ndarray | None = None
-        self._last_names: tuple[str, ...] = ()
+        self._last_names: Sequence[str] = ()
         self._received: float | None = None
-        self._perm_key: tuple[str, ...] | None = None
+        self._perm_key: list[str] | None = None
         self._perm: np.ndarray | None = None
         self._state = State.IDLE
         self._reason = Reason.NO_MODEL
@@ -353,10 +525,9 @@ class ControllerCore:
         :param configuration_id: the chain it was synthesised from.
         """
         self._robot = robot
-        self._data = robot.create_data()
-        self._zeros = np.zeros(robot.nq)
-        self._zeros.setflags(write=False)
+        self._ws = None
         self._configuration_id = str(configuration_id)
+        self._bus_ok = self._bus_matches()
         self._checked = False
         self._fault = ""
         self._perm_key = self._perm = None
@@ -372,6 +543,7 @@ class ControllerCore:
             self._set_fault(Reason.BAD_GAINS, f"configuration {self._configuration_id}: {err}; "
                                               f"torque stays off for this model")
             return
+        self._ws = _Workspace(robot, self.law, self._kp, self._kd, self._limits)
         if not self._bus_matches():
             self._set(State.IDLE, Reason.BUS_MISMATCH, self._bus_message())
         else:
@@ -384,8 +556,9 @@ class ControllerCore:
         :param message: why, for the state message.
         """
         self._robot = None
-        self._data = None
+        self._ws = None
         self._configuration_id = ""
+        self._bus_ok = self._bus_matches()
         self._kp = self._kd = self._limits = self._neg_limits = _EMPTY
         self._checked = False
         self._fault = ""
@@ -406,6 +579,7 @@ class ControllerCore:
         matched_before = self._robot is not None and self._bus_matches()
         self._bus_complete = bool(complete)
         self._bus_id = str(configuration_id)
+        self._bus_ok = self._bus_matches()
         if self._robot is None:
             return
         if not self._bus_matches():
@@ -438,7 +612,7 @@ class ControllerCore:
         if not ok:
             return False, why
         robot = self._robot
-        perm = self._permutation(tuple(names))
+        perm = self._permutation(names)
         if perm is None:
             return False, (f"trajectory joint names {list(names)} are not the model's "
                            f"{robot.joint_names}")
@@ -501,6 +675,11 @@ class ControllerCore:
                dq: Sequence[float]) -> ControlOutput:
         """One control step with a joint state.
 
+        The output's arrays are views of the controller's workspace, valid
+        until its next call (as Pinocchio's ``Data`` is until the next
+        algorithm): copy them to keep them. They never alias the caller's
+        ``q`` and ``dq``, which are copied in.
+
         :param now: the controller's monotonic clock when this joint state was
             received, s (:meth:`stale_output` measures the staleness from it).
         :param stamp: the joint state's header time, s; references run on it.
@@ -509,27 +688,89 @@ class ControllerCore:
         :param q: positions, rad or m. :param dq: velocities, rad/s or m/s.
         :return: the effort and the state, in the model's joint order.
         """
-        self._received = float(now)
-        names = tuple(names)
+        self._received = now
         self._last_names = names
-        q, dq = _vector(q), _vector(dq)
         robot = self._robot
         if robot is None:
             self._last_q = None
             return self._no_model_output(size=len(names))
-        if not self._bus_matches():
+        if not self._bus_ok:
             self._disarm()
             return self._zero(State.IDLE, Reason.BUS_MISMATCH, self._bus_message())
         if self._fault:
             return self._zero(State.FAULT, self._fault_reason, self._fault)
-        perm = self._permutation(names)
-        if perm is None or q.shape != (len(names),) or dq.shape != (len(names),):
+        ws = self._ws
+        # The permutation is computed once per sequence of names; repeated
+        # names (a driver's) cost one list comparison, 0.03 µs.
+        if names != self._perm_key:
+            self._permutation(names)
+        try:
+            # Float64 buffers (a message's array.array, numpy arrays) through
+            # memoryviews; anything else through read_state's numpy path.
+            ws.q_in[:] = q
+            ws.dq_in[:] = dq
+            if not ws.identity:
+                ws.raw.take(ws.index, None, ws.state)
+            read = self._perm is not None
+        except (TypeError, ValueError):
+            read = self._perm is not None and ws.read_state(q, dq)
+        if not read:
             self._disarm()
             self._last_q = None
+            q, dq = _vector(q), _vector(dq)
             return self._zero(State.HOLDING, Reason.JOINT_NAMES, (
                 f"joint state has names {list(names)} with {q.size} positions and {dq.size} "
                 f"velocities; the model needs exactly {robot.joint_names}; zero effort"))
-        q, dq = q[perm], dq[perm]  # copies: the output never aliases the caller's arrays
+        if (self._hold is None or not self._checked or stamp < self._last_stamp
+                or not math.isfinite(ws.state.dot(ws.state))):
+            # Arming (gain check, hold position), a time jump, or a q or dq
+            # that may not be finite (one dot product tests both; overflow of
+            # huge finite values also lands here): the rules one by one.
+            return self._step(stamp)
+        # Armed, finite, time running forward: the usual step. The reference
+        # and the law are _reference_into and _Workspace.law written out: the
+        # two calls (and a float() of the stamp) were about 0.3 µs of a 3.7 µs
+        # PD+g step (bench/control_step.py).
+        reference = self._reference
+        if reference is None:
+            t = 0.0
+            ws.reference_view[:] = ws.hold_view  # [q_hold | 0 | 0]
+        else:
+            t = stamp - self._ref_start
+            reference.sample_into(t, ws.reference)
+            if t >= reference.duration:
+                self._set(State.TRACKING, Reason.FINISHED, "reference finished")
+        if ws.computed_torque:
+            ws.gain.dot(ws.x, ws.y)
+            effort = ws.effort
+            np.add(pin.rnea(ws.model, ws.data, ws.q, ws.dq, ws.v), ws.friction_dq, effort)
+        else:
+            ws.g_in[:] = pin.computeGeneralizedGravity(ws.model, ws.data, ws.q)
+            ws.gain.dot(ws.x, ws.y)
+            effort = ws.effort
+        # One dot product tests the effort for finiteness and, in the usual
+        # case, shows that it needs no clip (see _Workspace.clip_free).
+        square = effort.dot(effort)
+        if not square <= ws.clip_free:  # NaN fails this too
+            if not (math.isfinite(square) or bool(np.isfinite(effort).all())):
+                return self._step(stamp)  # BAD_EFFORT, decided there
+            effort.clip(ws.neg_limits, ws.limits, effort)
+        self._last_q = ws.q  # a view: the workspace's q stays the latest finite one
+        self._last_stamp = stamp
+        # tuple.__new__ skips the named tuple's Python-level __new__ (0.15 µs
+        # of a 0.3 µs construction); the fields are in ControlOutput's order.
+        return _new_tuple(ControlOutput, (effort, self._state, self._message, ws.q_r, ws.dq_r,
+                                          ws.error, t, ws.q, ws.dq, self._reason))
+
+    def _step(self, stamp: float) -> ControlOutput:
+        """:meth:`update` on a mapped joint state, checking each rule before it computes.
+
+        The path of the first state of a model, of a time jump and of any
+        non-finite value; it decides as the module docstring says.
+        """
+        stamp = float(stamp)
+        ws = self._ws
+        q, dq = ws.q, ws.dq
         if not _all_finite(q):
             self._disarm()
             self._last_q = None
@@ -537,82 +778,81 @@ class ControllerCore:
                               f"joint state positions (={q.tolist()}) are not finite; zero "
                               f"effort", q=q, dq=dq)
         self._last_q = q
-        went_back = self._last_stamp is not None and stamp < self._last_stamp
+        last = self._last_stamp
+        went_back = last is not None and stamp < last
         if went_back:
             # A reset simulation or a restarted driver: the reference's time base
             # no longer holds, so hold where the arm is now.
-            back = self._last_stamp - float(stamp)
             self._disarm()
-        self._last_stamp = float(stamp)
+        self._last_stamp = stamp
         if not _all_finite(dq):
             self._disarm()
             # q is finite and mapped, so it can be trusted for g(q).
-            effort = hold_effort(robot, q, hold_gravity=self.config.hold_gravity, data=self._data)
+            effort = hold_effort(self._robot, q, hold_gravity=self.config.hold_gravity,
+                                 data=ws.data)
             action = "holding against gravity" if self.config.hold_gravity else "zero effort"
             return self._out(np.clip(effort, -self._limits, self._limits), State.HOLDING,
                              Reason.NON_FINITE,
                              f"joint state velocities (={dq.tolist()}) are not finite; {action}",
                              q=q, dq=dq)
+        if self._hold is None or not self._checked:
+            fault = self._arm(q, last - stamp if went_back else None)
+            if fault is not None:
+                return fault
+        t = self._reference_into(stamp)
+        effort = ws.law()
+        if not _all_finite(effort):
+            self._disarm()
+            return self._zero(State.HOLDING, Reason.BAD_EFFORT,
+                              f"{self.law.value} gave a non-finite effort {effort.tolist()}; "
+                              f"zero effort", q=q, dq=dq)
+        effort.clip(ws.neg_limits, ws.limits, effort)
+        return ControlOutput(effort, self._state, self._message, ws.q_r, ws.dq_r, ws.error, t,
+                             q, dq, self._reason)
+
+    def _reference_into(self, stamp: float) -> float:
+        """Write the reference at ``stamp`` into the workspace.
+
+        :return: the reference time, s (0 while holding).
+        """
+        reference = self._reference
+        if reference is None:
+            self._ws.reference_view[:] = self._ws.hold_view  # [q_hold | 0 | 0]
+            return 0.0
+        t = stamp - self._ref_start
+        reference.sample_into(t, self._ws.reference)
+        if t >= reference.duration:
+            self._set(State.TRACKING, Reason.FINISHED, "reference finished")
+        return t
+
+    def _arm(self, q: np.ndarray, back: float | None) -> ControlOutput | None:
+        """The first valid state of a model, or after a disarm: gain check, then hold at q.
+
+        :param back: how far the stamps went back, s, or None.
+        :return: the FAULT output if the gain check fails, else None.
+        """
         if not self._checked:
-            check = check_gains(robot, q, self.law, self._kp, self._kd, self.config.dt,
+            check = check_gains(self._robot, q, self.law, self._kp, self._kd, self.config.dt,
                                 delay_steps=self.config.check_delay_steps)
             if not check.ok:
                 self._set_fault(Reason.UNSTABLE_GAINS,
                                 f"configuration {self._configuration_id}: {check.message}; "
                                 f"torque stays off for this model")
-                return self._zero(State.FAULT, Reason.UNSTABLE_GAINS, self._fault, q=q, dq=dq)
+                return self._zero(State.FAULT, Reason.UNSTABLE_GAINS, self._fault, q=q,
+                                  dq=self._ws.dq)
             self._checked = True
         if self._hold is None:
             self._hold = q.copy()
+            self._ws.set_hold(self._hold)
             self._reference = None
-            if went_back:
+            if back is not None:
                 self._set(State.HOLDING, Reason.TIME_JUMP,
                           f"joint state time went back by {back:.6g} s; holding at the measured "
                           f"position {np.round(q, 6).tolist()}")
             else:
                 self._set(State.HOLDING, Reason.HOLDING,
                           f"holding at the measured position {np.round(q, 6).tolist()}")
-        t = 0.0
-        if self._reference is not None:
-            t = float(stamp) - self._ref_start
-            q_r, dq_r, ddq_r = self._reference.sample(t)
-            if t >= self._reference.duration:
-                self._set(State.TRACKING, Reason.FINISHED, "reference finished")
-        else:
-            q_r, dq_r, ddq_r = self._hold, self._zeros, self._zeros
-        error = q_r - q
-        effort = self._law(q, dq, error, dq_r - dq, ddq_r)
-        if not _all_finite(effort):
-            self._disarm()
-            return self._zero(State.HOLDING, Reason.BAD_EFFORT,
-                              f"{self.law.value} gave a non-finite effort {effort.tolist()}; "
-                              f"zero effort", q=q, dq=dq)
-        effort.clip(self._neg_limits, self._limits, out=effort)
-        return ControlOutput(effort, self._state, self._message, q_r, dq_r, error, t, q, dq,
-                             self._reason)
-
-    def _law(self, q: np.ndarray, dq: np.ndarray, error: np.ndarray, derror: np.ndarray,
-             ddq_r: np.ndarray) -> np.ndarray:
-        """The effort of the control law on arrays :meth:`update` has validated.
-
-        The expressions of :func:`modrobot_ros.control.computed_torque` and
-        :func:`~modrobot_ros.control.pd_gravity` (Sec. III-C), with
-        ``error = q_r - q`` and ``derror = dq_r - dq``, evaluated in the same
-        order, so the efforts are the same to the last bit (``bench/control_step.py``
-        checks it). They call Pinocchio directly: through :class:`RobotModel`
-        each call would check the shape and finiteness of every argument again,
-        three ``np.all(np.isfinite())`` of about 1.8 µs each ("finiteness
-        check" there), more than the whole bare law costs (about 3.5 µs).
-
-        :return: a new array, the unclipped effort in the model's joint order.
-        """
-        robot = self._robot
-        if self.law is ControlLaw.COMPUTED_TORQUE:
-            # NE_mod(q, dq, v) = M v + C dq + g + FJ dq (RobotModel.inverse_dynamics).
-            v = ddq_r + self._kp * error + self._kd * derror
-            return pin.rnea(robot.pin_model, self._data, q, dq, v) + robot.friction * dq
-        return self._kp * error + self._kd * derror + pin.computeGeneralizedGravity(
-            robot.pin_model, self._data, q)
+        return None
 
     def stale_output(self, now: float) -> ControlOutput:
         """The output when the latest joint state is older than the timeout, or there is none.
@@ -684,16 +924,24 @@ class ControllerCore:
         return (f"bus reports configuration {self._bus_id}, the model is "
                 f"{self._configuration_id}; waiting for a matching model; zero effort")
 
-    def _permutation(self, names: tuple[str, ...]) -> np.ndarray | None:
-        """Indices taking ``names`` order to the model's order, or None if the sets differ."""
-        if names == self._perm_key:
+    def _permutation(self, names: Sequence[str]) -> np.ndarray | None:
+        """Indices taking ``names`` order to the model's order, or None if the sets differ.
+
+        The last names seen are kept as a list, which :meth:`update` compares
+        the next names with (a message's names are a list); the workspace reads
+        joint states in this order from then on.
+        """
+        key = list(names)
+        if key == self._perm_key:
             return self._perm
         model_names = self._robot.joint_names
-        index = {name: k for k, name in enumerate(names)}
+        index = {name: k for k, name in enumerate(key)}
         perm = None
-        if len(index) == len(names) == len(model_names) and set(index) == set(model_names):
+        if len(index) == len(key) == len(model_names) and set(index) == set(model_names):
             perm = np.array([index[name] for name in model_names], dtype=np.intp)
-        self._perm_key, self._perm = names, perm
+            if self._ws is not None:
+                self._ws.set_permutation(perm)
+        self._perm_key, self._perm = key, perm
         return perm
 
     def _can_accept(self) -> tuple[bool, str]:

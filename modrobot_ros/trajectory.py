@@ -13,6 +13,7 @@ Times are in seconds relative to the trajectory start; positions in rad or m.
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass
 from typing import Sequence
 
@@ -34,6 +35,22 @@ def quintic_coefficients(t_f: float, q0: np.ndarray, qf: np.ndarray, dq0: np.nda
     c4 = (-15 * h + 7 * v * t - a * t**2) / t**4
     c5 = (6 * h - 3 * v * t + 0.5 * a * t**2) / t**5
     return np.array([c0, c1, c2, c3, c4, c5])
+
+
+def _derivative_matrix(c: np.ndarray) -> np.ndarray:
+    """The (3N, 6) matrix P with ``[q; dq; ddq](t) = P @ [1, t, t², t³, t⁴, t⁵]``.
+
+    Rows 0..N-1 are the coefficients c0..c5 of q, rows N..2N-1 those of dq
+    (k c_k moved down one power), rows 2N..3N-1 those of ddq.
+    """
+    n = c.shape[1]
+    p = np.zeros((3 * n, 6))
+    p[:n] = c.T
+    for k in range(1, 6):
+        p[n:2 * n, k - 1] = k * c[k]
+    for k in range(2, 6):
+        p[2 * n:, k - 2] = k * (k - 1) * c[k]
+    return p
 
 
 def _evaluate(c: np.ndarray, t: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -105,6 +122,19 @@ class PiecewiseQuintic:
         self._points = pts
         self._final = pts[-1].positions
         self._first = pts[0].positions
+        # For sample_into: the times as floats (bisect, no numpy call), each
+        # segment's derivative matrix, each point's [q; dq; ddq] and the holds
+        # before the start and after the end, all (3N,) or (3N, 6).
+        self._time_list = [float(t) for t in self.times]
+        self._matrices = [_derivative_matrix(c) for c in self._segments]
+        self._stacked = [np.concatenate([p.positions, p.velocities, p.accelerations])
+                         for p in pts]
+        zeros = np.zeros(2 * n)
+        self._first_hold = np.concatenate([self._first, zeros])
+        self._final_hold = np.concatenate([self._final, zeros])
+        self._powers = np.ones(6)
+        self._powers_view = memoryview(self._powers)
+        self._segment = 0
 
     @property
     def duration(self) -> float:
@@ -124,6 +154,47 @@ class PiecewiseQuintic:
             p = self._points[k]
             return p.positions.copy(), p.velocities.copy(), p.accelerations.copy()
         return _evaluate(self._segments[k], t - self.times[k])
+
+    def sample_into(self, t: float, out: np.ndarray) -> None:
+        """:meth:`sample` at ``t``, written into ``out`` as ``[q_r, dq_r, ddq_r]``.
+
+        The same cases as :meth:`sample` (the first position before the start,
+        a point's own values exactly at its time, the last position after the
+        end); inside a segment one matrix-vector product of its (3N, 6)
+        derivative matrix with ``[1, τ, ..., τ⁵]`` instead of :meth:`sample`'s
+        fifteen small numpy operations, so the two agree to rounding (a few
+        eps of the sample's scale), not bit for bit: 0.6 µs against 15 µs
+        (``bench/control_step.py``, "quintic reference"). It allocates nothing
+        and remembers the segment of the last call: the controller calls it
+        once per control step, from one thread.
+
+        :param t: time from the start, s.
+        :param out: a C-contiguous float64 array of shape (3N,), overwritten.
+        """
+        times = self._time_list
+        k = self._segment  # the segment of the last call: a motion samples forward
+        if not (times[k] < t < times[k + 1] if k + 1 < len(times) else False):
+            if t < times[0] or len(times) == 1:
+                np.copyto(out, self._first_hold)
+                return
+            if not t <= times[-1]:  # after the end (or NaN: hold, never an IndexError)
+                np.copyto(out, self._final_hold)
+                return
+            k = bisect.bisect_right(times, t) - 1
+            if t == times[k]:
+                np.copyto(out, self._stacked[k])  # exactly at a point, as sample()
+                return
+            self._segment = k
+        tau = t - times[k]
+        tau2 = tau * tau
+        # memoryview item writes: 15 ns each against numpy's 30 ns.
+        p = self._powers_view
+        p[1] = tau
+        p[2] = tau2
+        p[3] = tau2 * tau
+        p[4] = tau2 * tau2
+        p[5] = tau2 * tau2 * tau
+        self._matrices[k].dot(self._powers, out)
 
 
 def quintic(q0: Sequence[float], qf: Sequence[float], t_f: float) -> PiecewiseQuintic:

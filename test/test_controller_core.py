@@ -459,6 +459,111 @@ def test_effort_clipped_to_configured_limits(robot, ref, limits, want):
     assert out.effort[4] == want[4]
 
 
+@pytest.mark.parametrize("law", ["computed_torque", "pd_gravity"])
+def test_effort_within_every_limit_is_not_changed(robot, ref, law):
+    """|effort| above the smallest limit, but each joint within its own: no clip."""
+    # g(Q_GRAV): about 2.45 N on the prismatic joint (Table III masses) and
+    # several N m on the others, so |g| > 2.5 while every entry is within its limit.
+    limits = [50.0, 50.0, 50.0, 50.0, 2.5]
+    core = holding_core(robot, control_law=law, kd=[1.0], effort_limits=limits)
+    out = core.update(0.001, 10.001, NAMES, Q_GRAV, np.zeros(5))
+    want = ref.gravity(Q_GRAV)
+    assert np.linalg.norm(want) > 2.5 and np.all(np.abs(want) < limits)  # the case is real
+    np.testing.assert_allclose(out.effort, want, rtol=0, atol=EFFORT_TOL)
+
+
+@pytest.mark.parametrize("law", ["computed_torque", "pd_gravity"])
+def test_joint_state_containers_give_the_same_step(robot, law):
+    """A message's array.array, lists, tuples, other dtypes and strided arrays are
+    read as the float64 arrays they hold, in model order or not; the output
+    copies them (changing the caller's arrays afterwards changes nothing)."""
+    import array
+
+    rng = np.random.default_rng(7)
+    # float32-representable values, so a float32 container holds the same numbers.
+    q = (Q_GRAV + rng.uniform(-0.01, 0.01, 5)).astype(np.float32).astype(float)
+    dq = rng.uniform(-0.2, 0.2, 5).astype(np.float32).astype(float)
+    kd = [30.0] if law == "computed_torque" else [1.0]
+    perm = np.array([3, 0, 4, 1, 2])
+    names = [NAMES[k] for k in perm]
+
+    def step(names, q, dq):
+        core = holding_core(robot, control_law=law, kd=kd)
+        return core.update(0.001, 10.001, names, q, dq)
+
+    want = step(NAMES, q.copy(), dq.copy())
+    strided_q, strided_dq = np.repeat(q, 2)[::2], np.repeat(dq, 2)[::2]
+    cases = {
+        "array.array": (NAMES, array.array("d", q), array.array("d", dq)),
+        "list": (NAMES, q.tolist(), dq.tolist()),
+        "tuple": (tuple(NAMES), tuple(q), tuple(dq)),
+        "float32": (NAMES, q.astype(np.float32), dq.astype(np.float32)),
+        "strided": (NAMES, strided_q, strided_dq),
+        "permuted array.array": (names, array.array("d", q[perm]), array.array("d", dq[perm])),
+        "permuted list": (names, q[perm].tolist(), dq[perm].tolist()),
+    }
+    for case, (n, q_in, dq_in) in cases.items():
+        out = step(n, q_in, dq_in)
+        assert out.state is State.HOLDING, (case, out.message)
+        np.testing.assert_array_equal(out.effort, want.effort, err_msg=case)
+        np.testing.assert_array_equal(out.q, q, err_msg=case)
+        np.testing.assert_array_equal(out.dq, dq, err_msg=case)
+        if isinstance(q_in, (np.ndarray, array.array)):
+            q_in[0] += 1.0
+            dq_in[0] += 1.0
+            np.testing.assert_array_equal(out.q, q, err_msg=case)
+            np.testing.assert_array_equal(out.dq, dq, err_msg=case)
+
+
+def test_names_changing_between_states_are_mapped_each_time(robot):
+    """The permutation is reused while the names repeat, and recomputed when they change."""
+    core = holding_core(robot, kd=[30.0])
+    reference = holding_core(robot, kd=[30.0])
+    rng = np.random.default_rng(11)
+    for k in range(6):
+        perm = rng.permutation(5) if k % 2 else np.arange(5)
+        q = Q_GRAV + rng.uniform(-0.01, 0.01, 5)
+        dq = rng.uniform(-0.2, 0.2, 5)
+        t = 0.001 * (k + 1)
+        want = reference.update(t, 10.0 + t, NAMES, q, dq)
+        for _ in range(2):  # the same names twice: the cached permutation
+            got = core.update(t, 10.0 + t, [NAMES[j] for j in perm], q[perm], dq[perm])
+            np.testing.assert_array_equal(got.effort, want.effort)
+            np.testing.assert_array_equal(got.q, q)
+
+
+# The overflow is the point of the test; numpy reports it as it happens.
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.parametrize("law", ["computed_torque", "pd_gravity"])
+def test_overflowing_values(robot, law):
+    """Finite values too large to square: the rules still decide, one by one.
+
+    dq = 1e200 is finite, but its square, and the Coriolis term of the law, are
+    not: the law's effort is not finite, so zero effort (BAD_EFFORT) for computed
+    torque. PD+g does not use dq beyond Kd dq (finite, clipped). q = 1e200 with
+    zero dq is finite everywhere in the law (sin and cos of it are), with a huge
+    error: the effort is clipped to the limits.
+    """
+    kd = [30.0] if law == "computed_torque" else [1.0]
+    limits = robot_limits(robot)
+    core = holding_core(robot, control_law=law, kd=kd)
+    out = core.update(0.001, 10.001, NAMES, Q_GRAV, np.full(5, 1e200))
+    if law == "computed_torque":
+        assert out.state is State.HOLDING and out.reason is Reason.BAD_EFFORT, out.message
+        assert_zero(out)
+        assert core.hold_position is None  # disarmed: the next state re-arms
+    else:
+        assert out.reason is Reason.HOLDING, out.message
+        np.testing.assert_array_equal(np.abs(out.effort), limits)
+    core = holding_core(robot, control_law=law, kd=kd)
+    q = Q_GRAV.copy()
+    q[1] = 1e200
+    out = core.update(0.001, 10.001, NAMES, q, np.zeros(5))
+    assert out.reason is Reason.HOLDING, out.message
+    assert np.all(np.isfinite(out.effort)) and np.all(np.abs(out.effort) <= limits)
+    assert np.abs(out.effort[1]) == limits[1]
+
+
 # --- references ---------------------------------------------------------------------
 
 def test_move_to_follows_the_papers_quintic(robot, ref):

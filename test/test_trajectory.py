@@ -232,6 +232,72 @@ def test_single_point_at_zero_holds_it():
         np.testing.assert_array_equal(traj.sample(t)[0], [0.3])
 
 
+# --------------------------------------------------------------------------- sample_into
+
+def sample_into(traj: PiecewiseQuintic, t: float):
+    """``traj.sample_into`` at ``t`` as ``(q, dq, ddq)``, into a buffer of stale values."""
+    out = np.full(3 * traj.nq, 123.0)  # every entry must be overwritten
+    traj.sample_into(t, out)
+    return np.split(out, 3)
+
+
+@pytest.mark.parametrize("seed", range(6), ids=lambda s: f"seed{s}")
+def test_sample_into_is_minimum_jerk(seed):
+    """The controller's evaluation (one matrix product) against the closed form."""
+    rng = np.random.default_rng(seed)
+    nq = int(rng.integers(1, 8))
+    q0, qf = rng.uniform(-2, 2, nq), rng.uniform(-2, 2, nq)
+    t_f = float(rng.uniform(0.1, 5.0))
+    traj = quintic(q0, qf, t_f)
+    # Tolerance as in test_quintic_is_minimum_jerk: the monomial form sums six
+    # O(|h|) terms, the same order of rounding as the nested form.
+    scale = np.array([1.0, 1.0 / t_f, 1.0 / t_f**2]) * (1 + np.abs(qf - q0).max())
+    # Forward as a control loop samples, then in a random order (the segment
+    # remembered from the last call must never be used outside its span).
+    times = np.linspace(0.0, t_f, 23)[1:-1]
+    for t in np.concatenate([times, rng.permutation(times), [1e-9 * t_f, t_f * (1 - 1e-9)]]):
+        for got, want, sc in zip(sample_into(traj, float(t)), min_jerk(q0, qf, t_f, t), scale):
+            np.testing.assert_allclose(got, want, rtol=0, atol=1e3 * EPS * sc)
+    # Exactly at the ends, before the start and after the end: rest at q0 or qf, exactly.
+    for t, q_end in ((0.0, q0), (t_f, qf), (-1.0, q0), (t_f + 1e-9, qf), (1e9, qf)):
+        q, dq, ddq = sample_into(traj, t)
+        np.testing.assert_array_equal(q, q_end)
+        np.testing.assert_array_equal(dq, 0.0)
+        np.testing.assert_array_equal(ddq, 0.0)
+
+
+@pytest.mark.parametrize("seed", range(6), ids=lambda s: f"seed{s}")
+def test_sample_into_piecewise(seed):
+    """Inside each segment against the quintic fitted through its samples; at the
+    waypoints, before the start and after the end exactly as :meth:`sample`."""
+    rng = np.random.default_rng(seed)
+    nq = int(rng.integers(1, 6))
+    points = random_points(rng, int(rng.integers(3, 6)), nq)
+    traj = PiecewiseQuintic(points)
+    times = [p.time for p in points]
+    checks = []
+    for a, b in zip(times, times[1:]):
+        evaluate, _ = fit_segment(traj, a, b)
+        checks += [(a + x * (b - a), evaluate) for x in (0.07, 0.5, 0.93)]
+    for k in rng.permutation(len(checks)):
+        t, evaluate = checks[k]
+        for got, want, tol in zip(sample_into(traj, t), evaluate(t), FIT_ATOL):
+            np.testing.assert_allclose(got, want, rtol=0, atol=tol)
+    for point in points:
+        for got, want in zip(sample_into(traj, point.time),
+                             (point.positions, point.velocities, point.accelerations)):
+            np.testing.assert_array_equal(got, want)
+    for t, q_end in ((-0.5, points[0].positions), (times[-1] + 0.5, points[-1].positions)):
+        q, dq, ddq = sample_into(traj, t)
+        np.testing.assert_array_equal(q, q_end)
+        np.testing.assert_array_equal(dq, 0.0)
+        np.testing.assert_array_equal(ddq, 0.0)
+    # A single point at t = 0 is held, as by sample().
+    single = PiecewiseQuintic([points[0]])
+    for t in (0.0, 1.0):
+        np.testing.assert_array_equal(sample_into(single, t)[0], points[0].positions)
+
+
 # --------------------------------------------------------------------------- bad inputs
 
 def _pt(t, q=(0.0, 0.0), dq=(0.0, 0.0), ddq=(0.0, 0.0)):

@@ -325,7 +325,8 @@ class ControllerNode(Node):
         The core reads the message's ``array.array`` fields as arrays itself
         (``bench/control_step.py`` times this method as the "step").
         """
-        return self.core.update(self._received, _seconds(msg.header.stamp), msg.name,
+        stamp = msg.header.stamp  # _seconds inlined: this runs at the control rate
+        return self.core.update(self._received, stamp.sec + stamp.nanosec * 1e-9, msg.name,
                                 msg.position, msg.velocity)
 
     def _publish_state(self, out: ControlOutput, joint_state: JointState | None) -> None:
