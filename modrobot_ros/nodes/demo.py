@@ -295,6 +295,12 @@ def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Seque
             why = recorder.state.message if recorder.state is not None else "no state"
             say(f"  {label}: the controller left tracking ({why}); attempt {attempt} of "
                 f"{MAX_ATTEMPTS} discarded")
+            # It refuses a new goal until fresh joint states put it back to holding.
+            if attempt < MAX_ATTEMPTS and not spin_until(
+                    executor, lambda: holding() and "stale" not in recorder.state.message, 20.0,
+                    suite):
+                raise RuntimeError(f"the controller did not hold the arm again: "
+                                   f"{recorder.state.message if recorder.state else 'no state'}")
         else:
             raise RuntimeError(f"the motion was interrupted {MAX_ATTEMPTS} times; see the logs in "
                                f"{log_dir}")
