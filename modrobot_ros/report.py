@@ -27,11 +27,12 @@ def _label(entry: dict) -> str:
 
 def format_table(results: Sequence[dict]) -> str:
     """The results as an aligned text table (error norms of q_r - q)."""
-    header = f"{'run':<44} {'max |e| motion':>15} {'|e| at 1 s':>11} {'|e| at 2 s':>11}"
+    width = max([44] + [len(_label(r)) for r in results])
+    header = f"{'run':<{width}} {'max |e| motion':>15} {'|e| at 1 s':>11} {'|e| at 2 s':>11}"
     lines = [header, "-" * len(header)]
     for r in results:
-        lines.append(f"{_label(r):<44} {r['max_error_motion']:>15.5f} {r['error_at_1s']:>11.5f} "
-                     f"{r['error_at_2s']:>11.5f}")
+        lines.append(f"{_label(r):<{width}} {r['max_error_motion']:>15.5f} "
+                     f"{r['error_at_1s']:>11.5f} {r['error_at_2s']:>11.5f}")
     return "\n".join(lines)
 
 
