@@ -83,8 +83,11 @@ STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        history=HistoryPolicy.KEEP_LAST)
 #: A state/reason entered again within this many seconds is not logged again.
 LOG_REPEAT_S = 1.0
-#: Longest single wait of :class:`SteppedEventsExecutor`, s.
-EVENTS_WAIT_S = 0.5
+#: Longest single wait of :class:`SteppedEventsExecutor`, s. It also bounds how late
+#: the watchdog can be when rclpy 7.1.5's EventsExecutor misses the re-timed timer
+#: (seen once in CI: zero effort 1.0 s after the states stopped with a 0.5 s wait);
+#: while joint states arrive every spin_once returns on an event, so this costs nothing.
+EVENTS_WAIT_S = 0.05
 
 
 def _seconds(stamp) -> float:
