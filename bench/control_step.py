@@ -57,6 +57,8 @@ import pinocchio as pin
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _timing import load_average  # noqa: E402
+
 from loop_latency import default_domain_id  # noqa: E402
 
 from modrobot_ros import control  # noqa: E402
@@ -281,7 +283,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"control step: median of {args.batches} interleaved batches of {args.batch} calls; "
           f"pin {pin.__version__}, numpy {np.__version__}")
     print(f"machine: {os.cpu_count()} cores, load average "
-          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} at the start")
+          f"{load_average()} at the start")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=default_domain_id("control_step"))
     rng = np.random.default_rng(SEED)
@@ -320,7 +322,7 @@ def main(argv: list[str] | None = None) -> None:
     worst = max(med["step"] / med["bare"] for _, _, med in rows)
     verdict = "met" if worst <= 1.5 else "NOT met"
     print(f"\nworst step/bare ratio {worst:.2f} (target <= 1.5: {verdict})")
-    print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"load average at the end: {load_average()}")
 
 
 if __name__ == "__main__":

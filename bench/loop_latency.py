@@ -47,6 +47,8 @@ from pathlib import Path
 
 import numpy as np
 
+from _timing import load_average
+
 ROOT = Path(__file__).resolve().parent.parent
 PAPER = ROOT / "config" / "assemblies" / "paper_babac.yaml"
 CONFIG_ID = "bench-babac"
@@ -407,7 +409,7 @@ def main(argv: list[str] | None = None) -> None:
           f"relay executor '{args.relay_executor}', probe executor "
           f"'{args.probe_executor}', ROS domain {domain_id}; child logs: {log_path}")
     print(f"machine: {os.cpu_count()} cores, load average "
-          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} at the start")
+          f"{load_average()} at the start")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     probe = Probe(ctx, executor=args.probe_executor)
@@ -451,7 +453,7 @@ def main(argv: list[str] | None = None) -> None:
     p99_ratio = percentile(results["controller"], 99) / percentile(results["relay"], 99)
     print(f"  p99 ratio {p99_ratio:.2f}"
           f"; target: median ratio <= 1.2: {'met' if ratio <= 1.2 else 'NOT met'}")
-    print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"load average at the end: {load_average()}")
     print(f"ratio_median={ratio:.3f}")
 
 

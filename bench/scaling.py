@@ -44,7 +44,7 @@ from modrobot_ros import codec  # noqa: E402
 from modrobot_ros.model import RobotModel  # noqa: E402
 from modrobot_ros.model_service import build_served_model  # noqa: E402
 from modrobot_ros.synthesis import synthesize  # noqa: E402
-from _timing import median_time  # noqa: E402
+from _timing import median_time, load_average  # noqa: E402
 
 SIZES = (1, 2, 5, 7, 10, 20, 30, 40, 50)
 SEED = 2026
@@ -69,7 +69,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"scaling: random chains (seed {SEED}), medians; synthesis of {args.repeats} runs, "
           f"steps of {args.batches} interleaved batches of {args.batch} calls")
     print(f"machine: {os.cpu_count()} cores, load average "
-          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} at the start")
+          f"{load_average()} at the start")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=default_domain_id("control_step"))
     rng = np.random.default_rng(SEED)
@@ -109,7 +109,7 @@ def main(argv: list[str] | None = None) -> None:
     for n, synthesis, set_up, bare, step in rows:
         print(f"{n:>7} {synthesis:>12.3f} {synthesis / n:>9.3f} {set_up:>14.3f} {bare:>8.2f} "
               f"{step:>8.2f} {step / bare:>9.2f} {step - bare:>12.2f}")
-    print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"load average at the end: {load_average()}")
 
 
 if __name__ == "__main__":

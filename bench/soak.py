@@ -29,6 +29,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _timing import load_average  # noqa: E402
+
 from loop_latency import (STATE_TIMEOUT_MS, Probe, Q0, controller_command,  # noqa: E402
                           cpu_seconds, default_domain_id, rss_bytes, start_child, stop_child)
 
@@ -55,7 +57,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"soak: {args.minutes:g} min at {args.rate_hz:g} Hz, RSS every {args.sample_s:g} s, "
           f"growth after {args.warmup_s:g} s; ROS domain {domain_id}; child log: {log_path}")
     print(f"machine: {os.cpu_count()} cores, load average "
-          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} at the start", flush=True)
+          f"{load_average()} at the start", flush=True)
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     probe = Probe(ctx)
@@ -119,7 +121,7 @@ def main(argv: list[str] | None = None) -> None:
     print(f"growth after the warm-up: {growth:+.3f} MB over {(t[-1] - t[after][0]) / 60:.1f} min, "
           f"slope {slope:+.4f} MB/min (target < {TARGET_MB:g} MB: "
           f"{'met' if growth < TARGET_MB else 'NOT met'})")
-    print(f"load average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"load average at the end: {load_average()}")
 
 
 if __name__ == "__main__":

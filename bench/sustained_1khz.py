@@ -46,6 +46,8 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _timing import load_average  # noqa: E402
+
 from loop_latency import (CONFIG_ID, EXECUTORS, STATE_TIMEOUT_MS, Probe, Q0,  # noqa: E402
                           controller_command, cpu_seconds, default_domain_id, relay_command,
                           start_child, stop_child)
@@ -211,7 +213,7 @@ def main(argv: list[str] | None = None) -> None:
           f"'{args.executor}', trigger '{args.trigger}', ROS domain {domain_id}; "
           f"child logs: {log_path}")
     print(f"machine: {os.cpu_count()} cores, load average "
-          f"{' '.join(f'{v:.2f}' for v in os.getloadavg())} at the start")
+          f"{load_average()} at the start")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": args.trigger,
@@ -246,7 +248,7 @@ def main(argv: list[str] | None = None) -> None:
     finally:
         rclpy.try_shutdown(context=ctx)
         ctx.destroy()
-    print(f"\nload average at the end: {' '.join(f'{v:.2f}' for v in os.getloadavg())}")
+    print(f"\nload average at the end: {load_average()}")
     print("answered within one period: " + ", ".join(
         f"{name} {value * 100:.3f} %" for name, value in fractions.items()))
 
