@@ -1,6 +1,7 @@
 #!/usr/bin/env bash
 # One idempotent setup step for a fresh machine that has only Python 3.11, a C/C++
-# compiler, cmake and make (shared/ENVIRONMENT.md):
+# compiler and cmake (shared/ENVIRONMENT.md); make is used when present, else Ninja
+# from PyPI is installed into the venv as CMake's build tool:
 #   1. .venv/ at the repo root with CPython 3.11;
 #   2. requirements.txt installed with constraints.txt (ROS 2 Jazzy from PyPI wheels),
 #      skipped while the stamp in .venv matches both files;
@@ -39,9 +40,14 @@ done
 [ -n "$PY" ] || die "CPython 3.11 not found: need python3.11 (or python3 being 3.11) on PATH; the ros-jazzy-* wheels exist only for cp311"
 "$PY" -c 'import venv, ensurepip' 2>/dev/null \
     || die "$PY cannot create virtual environments (modules venv/ensurepip missing; on Debian: apt-get install python3.11-venv)"
-for tool in cmake make; do
-    command -v "$tool" >/dev/null 2>&1 || die "$tool not found on PATH: needed to build msg_defs (modrobot_msgs)"
-done
+command -v cmake >/dev/null 2>&1 || die "cmake not found on PATH: needed to build msg_defs (modrobot_msgs)"
+# CMake's build tool: make if the machine has it, else Ninja (the PyPI wheel `ninja`).
+if command -v make >/dev/null 2>&1; then
+    BUILD_TOOL=make
+else
+    BUILD_TOOL=ninja
+    log "make not found: CMake will build msg_defs with Ninja from PyPI (installed into .venv)"
+fi
 command -v cc >/dev/null 2>&1 || command -v gcc >/dev/null 2>&1 \
     || die "no C compiler (cc/gcc) on PATH: needed to build msg_defs (modrobot_msgs)"
 command -v c++ >/dev/null 2>&1 || command -v g++ >/dev/null 2>&1 \
@@ -59,7 +65,7 @@ fi
 touch "$VENV/COLCON_IGNORE"
 
 # --- 2. pip -----------------------------------------------------------------
-want=$(cat requirements.txt constraints.txt | sha256sum | cut -d' ' -f1)
+want=$( (cat requirements.txt constraints.txt; echo "build tool $BUILD_TOOL") | sha256sum | cut -d' ' -f1)
 if [ -f "$PIP_STAMP" ] && [ "$(cat "$PIP_STAMP")" = "$want" ]; then
     log "venv up to date (requirements.txt + constraints.txt unchanged)"
 else
@@ -67,6 +73,9 @@ else
     rm -f "$PIP_STAMP"
     "$VENV/bin/python" -m pip install --quiet --upgrade pip -c constraints.txt
     "$VENV/bin/python" -m pip install --quiet -r requirements.txt -c constraints.txt
+    if [ "$BUILD_TOOL" = ninja ]; then
+        "$VENV/bin/python" -m pip install --quiet ninja -c constraints.txt
+    fi
     echo "$want" > "$PIP_STAMP"
     log "requirements installed"
 fi
@@ -93,6 +102,7 @@ fi
 # files are symlinked, so edits to modrobot_ros/*.py take effect without a rebuild.
 COLCON_ARGS=(build --base-paths . msg_defs --symlink-install
              --cmake-args "-DPython3_EXECUTABLE=$VENV/bin/python")
+[ "$BUILD_TOOL" = make ] || COLCON_ARGS+=(-G Ninja)
 
 # What a build depends on. The manifests, setup.py/cfg and the interface package
 # by content; modrobot_ros/ and config/ by file list only, because with
