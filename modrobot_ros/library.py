@@ -37,7 +37,7 @@ import yaml
 
 from modrobot_ros.assembly import DEFAULT_GRAVITY, Assembly
 from modrobot_ros.errors import AssemblyError, ValidationError
-from modrobot_ros.frames import rpy_to_matrix
+from modrobot_ros.frames import matrix_to_rpy, rpy_to_matrix
 from modrobot_ros.records import ModuleRecord
 
 
@@ -74,10 +74,7 @@ def load_library(path: str | os.PathLike[str]) -> dict[str, Mapping[str, Any]]:
     :raises ValidationError: if an entry is invalid.
     """
     path = Path(path)
-    data = _read_yaml(path, "module library")
-    if not isinstance(data, Mapping) or not isinstance(data.get("modules"), Mapping):
-        raise AssemblyError(f"module library {str(path)!r} must contain a 'modules:' mapping")
-    return _library_from_mapping(data, repr(str(path)))
+    return _library_from_mapping(_read_yaml(path, "module library"), repr(str(path)))
 
 
 def make_record(library: Mapping[str, Mapping[str, Any]], type_name: str, uid: int) -> ModuleRecord:
@@ -111,8 +108,9 @@ def parse_base(base: Any) -> np.ndarray:
     return t
 
 
-def _library_from_mapping(data: Mapping[str, Any], where: str) -> dict[str, Mapping[str, Any]]:
-    if not isinstance(data.get("modules"), Mapping):
+def _library_from_mapping(data: Any, where: str) -> dict[str, Mapping[str, Any]]:
+    """Validate every entry of a ``{modules: {...}}`` mapping (a file's or an inline one)."""
+    if not isinstance(data, Mapping) or not isinstance(data.get("modules"), Mapping):
         raise AssemblyError(f"module library {where} must contain a 'modules:' mapping")
     library: dict[str, Mapping[str, Any]] = {}
     for name, entry in data["modules"].items():
@@ -276,8 +274,6 @@ def assembly_to_yaml(assembly: Assembly, type_names: Mapping[int, str] | None = 
 
     :param type_names: optional uid → library type name overrides.
     """
-    from modrobot_ros.frames import matrix_to_rpy
-
     types: dict[str, dict[str, Any]] = {}
     entries = []
     for i, m in enumerate(assembly.modules):
