@@ -33,6 +33,8 @@ There is one operational frame per flange, named as in ``DHModel.flanges``
 
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import numpy as np
 import pinocchio as pin
 
@@ -54,8 +56,59 @@ def body_placement(link: DHLink) -> np.ndarray:
     return trans_x(link.a) @ rot_x(link.alpha) @ trans_z(link.n)
 
 
-def _se3(t: np.ndarray) -> pin.SE3:
+def se3(t: np.ndarray) -> pin.SE3:
+    """A 4×4 homogeneous transform as a ``pinocchio.SE3``."""
     return pin.SE3(np.array(t[:3, :3]), np.array(t[:3, 3]))
+
+
+@dataclass(frozen=True, slots=True, eq=False)
+class JointMount:
+    """Where one joint of a synthesised robot sits and which D-H rows it moves.
+
+    :ivar parent: the joint that carries this joint's frame (module ``k``'s PJ
+        frame ``k + 1``), -1 for the base.
+    :ivar parent2joint: pose of the joint frame (on the joint axis z) in the
+        parent's joint frame (in the world frame for the base).
+    :ivar bodies: ``(row, joint2frame)`` of every D-H row the joint moves, lead
+        row first: the row index and the pose of the frame it ends at
+        (``row + 1``) in the joint frame; the row's body is attached there.
+    """
+
+    parent: int
+    parent2joint: np.ndarray
+    bodies: tuple[tuple[int, np.ndarray], ...]
+
+
+def joint_mounts(dh: DHModel) -> tuple[list[JointMount], dict[int, tuple[int, np.ndarray]]]:
+    """The joint tree of a synthesised robot, shared by the Pinocchio model and the URDF.
+
+    :return: ``(mounts, carriers)``: one :class:`JointMount` per joint, in joint
+        order; ``carriers[f] = (joint, pose)`` for every D-H frame ``f >= 1``:
+        the joint that carries frame ``f`` (-1 for the base, which carries
+        frame 1 through the fixed link 1) and the pose of ``f`` in that joint's
+        frame (in the world frame for the base).
+    """
+    links = dh.links
+    carriers: dict[int, tuple[int, np.ndarray]] = {
+        1: (-1, np.array(dh.world2base) @ links[0].transform())}
+    mounts = []
+    for k in range(dh.nq):
+        # Joint k acts on z of frame k + 1 (module k's PJ frame); its parent joint
+        # carries that frame. Parents come first in bus order, so it is known.
+        parent, parent2frame = carriers[k + 1]
+        rows = dh.child_links(k + 1)
+        lead = links[rows[0]]
+        lead2joint = inverse(joint_placement(lead))
+        bodies = []
+        for r in rows:
+            link = links[r]
+            body = body_placement(link) if r == rows[0] else (
+                lead2joint @ joint_placement(link) @ body_placement(link))
+            bodies.append((r, body))
+            carriers[r + 1] = (k, body)
+        mounts.append(JointMount(parent=parent, parent2joint=parent2frame @ joint_placement(lead),
+                                 bodies=tuple(bodies)))
+    return mounts, carriers
 
 
 def build_pinocchio_model(dh: DHModel) -> pin.Model:
@@ -73,37 +126,27 @@ def build_pinocchio_model(dh: DHModel) -> pin.Model:
     model.name = "modrobot"
     model.gravity = pin.Motion(np.array(dh.gravity, dtype=np.float64), np.zeros(3))
     links = dh.links
-    frame_0 = np.array(dh.world2base)
-    model.addFrame(pin.Frame("dh_0", 0, 0, _se3(frame_0), pin.FrameType.OP_FRAME))
-    # carriers[f] = (Pinocchio joint that carries D-H frame f, pose of f in it).
-    carriers: dict[int, tuple[int, np.ndarray]] = {1: (0, frame_0 @ links[0].transform())}
-    model.addFrame(pin.Frame("dh_1", 0, 0, _se3(carriers[1][1]), pin.FrameType.OP_FRAME))
-    for k, info in enumerate(dh.joints):
-        # Joint k acts on z of frame k + 1 (module k's PJ frame); its parent joint
-        # carries that frame. Parents come first in bus order, so it is known.
-        parent_joint, parent2frame = carriers[k + 1]
-        rows = dh.child_links(k + 1)
-        lead = links[rows[0]]
+    mounts, carriers = joint_mounts(dh)
+    # Pinocchio joint ids: 0 is the universe (the base), joint k is k + 1.
+    model.addFrame(pin.Frame("dh_0", 0, 0, se3(dh.world2base), pin.FrameType.OP_FRAME))
+    model.addFrame(pin.Frame("dh_1", 0, 0, se3(carriers[1][1]), pin.FrameType.OP_FRAME))
+    for info, mount in zip(dh.joints, mounts):
         if info.joint_type is JointType.REVOLUTE:
             jmodel = pin.JointModelRZ()
         else:
             jmodel = pin.JointModelPZ()
         jid = model.addJoint(
-            parent_joint, jmodel, _se3(parent2frame @ joint_placement(lead)), info.name,
+            mount.parent + 1, jmodel, se3(mount.parent2joint), info.name,
             np.array([info.effort_max]), np.array([info.velocity_max]),
             np.array([info.position_min]), np.array([info.position_max]))
-        lead2joint = inverse(joint_placement(lead))
-        for r in rows:
+        for r, body in mount.bodies:
             link = links[r]
-            body = body_placement(link) if r == rows[0] else (
-                lead2joint @ joint_placement(link) @ body_placement(link))
             inertia = pin.Inertia(link.mass, np.array(link.com), np.array(link.inertia_com))
-            model.appendBodyToJoint(jid, inertia, _se3(body))
-            model.addFrame(pin.Frame(f"dh_{r + 1}", jid, 0, _se3(body), pin.FrameType.OP_FRAME))
-            carriers[r + 1] = (jid, body)
+            model.appendBodyToJoint(jid, inertia, se3(body))
+            model.addFrame(pin.Frame(f"dh_{r + 1}", jid, 0, se3(body), pin.FrameType.OP_FRAME))
     for flange in dh.flanges:
-        jid, body = carriers[flange.frame]
-        model.addFrame(pin.Frame(flange.name, jid, 0, _se3(body @ flange.frame2flange),
+        joint, body = carriers[flange.frame]
+        model.addFrame(pin.Frame(flange.name, joint + 1, 0, se3(body @ flange.frame2flange),
                                  pin.FrameType.OP_FRAME))
     return model
 

@@ -1,6 +1,7 @@
 """URDF export of a synthesised robot, for ``/robot_description``.
 
-The URDF mirrors :func:`modrobot_ros.model.build_pinocchio_model` exactly:
+The URDF mirrors :func:`modrobot_ros.model.build_pinocchio_model` exactly (both walk
+the joint tree of :func:`modrobot_ros.model.joint_mounts`):
 
 * ``base_link`` is the world frame; it carries link 1 (the proximal part of
   the first module, fixed to the base) as its inertial.
@@ -24,14 +25,10 @@ from __future__ import annotations
 import numpy as np
 import pinocchio as pin
 
-from modrobot_ros.frames import inverse, matrix_to_rpy
-from modrobot_ros.model import body_placement, joint_placement
+from modrobot_ros.frames import matrix_to_rpy
+from modrobot_ros.model import joint_mounts, se3
 from modrobot_ros.records import JointType
 from modrobot_ros.synthesis import DHLink, DHModel
-
-
-def _se3(t: np.ndarray) -> pin.SE3:
-    return pin.SE3(np.array(t[:3, :3]), np.array(t[:3, 3]))
 
 BASE_LINK = "base_link"
 
@@ -74,7 +71,7 @@ def _link_inertia(rows: list[tuple[np.ndarray, DHLink]]) -> tuple[float, np.ndar
     total = pin.Inertia.Zero()
     for placement, row in rows:
         body = pin.Inertia(row.mass, np.array(row.com), np.array(row.inertia_com))
-        total += _se3(placement).act(body)
+        total += se3(placement).act(body)
     return float(total.mass), np.array(total.lever), np.array(total.inertia)
 
 
@@ -89,32 +86,23 @@ def to_urdf(dh: DHModel, *, name: str = "modrobot") -> str:
              f'<!-- Synthesised by modrobot_ros from modules {", ".join(f"{u:#018x}" for u in dh.module_uids)} -->',
              f'<robot name="{name}">']
     links = dh.links
-    base2frame1 = np.array(dh.world2base) @ links[0].transform()
-    mass, com, inertia = _link_inertia([(base2frame1, links[0])])
+    mounts, carriers = joint_mounts(dh)
+
+    def carrier_link(joint: int) -> str:
+        return BASE_LINK if joint < 0 else link_name(joint)
+
+    mass, com, inertia = _link_inertia([(carriers[1][1], links[0])])
     lines += [f'  <link name="{BASE_LINK}">', *_inertial(mass, com, inertia), "  </link>"]
-    # carriers[f] = (URDF link that carries D-H frame f, pose of f in that link).
-    carriers: dict[int, tuple[str, np.ndarray]] = {1: (BASE_LINK, base2frame1)}
-    for k, info in enumerate(dh.joints):
-        parent, parent2frame = carriers[k + 1]
-        rows = dh.child_links(k + 1)
-        lead = links[rows[0]]
-        lead2joint = inverse(joint_placement(lead))
-        bodies = []
-        for r in rows:
-            link = links[r]
-            body = body_placement(link) if r == rows[0] else (
-                lead2joint @ joint_placement(link) @ body_placement(link))
-            bodies.append((body, link))
-            carriers[r + 1] = (link_name(k), body)
+    for k, (info, mount) in enumerate(zip(dh.joints, mounts)):
         child = link_name(k)
-        mass, com, inertia = _link_inertia(bodies)
+        mass, com, inertia = _link_inertia([(body, links[r]) for r, body in mount.bodies])
         kind = "revolute" if info.joint_type is JointType.REVOLUTE else "prismatic"
         lines += [
             f'  <link name="{child}">', *_inertial(mass, com, inertia), "  </link>",
             f'  <joint name="{info.name}" type="{kind}">',
-            f'    <parent link="{parent}"/>',
+            f'    <parent link="{carrier_link(mount.parent)}"/>',
             f'    <child link="{child}"/>',
-            f"    {_origin(parent2frame @ joint_placement(lead))}",
+            f"    {_origin(mount.parent2joint)}",
             '    <axis xyz="0 0 1"/>',
             f'    <limit lower="{_num(info.position_min)}" upper="{_num(info.position_max)}" '
             f'effort="{_num(info.effort_max)}" velocity="{_num(info.velocity_max)}"/>',
@@ -122,12 +110,12 @@ def to_urdf(dh: DHModel, *, name: str = "modrobot") -> str:
             "  </joint>",
         ]
     for flange in dh.flanges:
-        parent, parent2frame = carriers[flange.frame]
+        joint, joint2frame = carriers[flange.frame]
         lines += [f'  <link name="{flange.name}"/>',
                   f'  <joint name="{flange.name}_joint" type="fixed">',
-                  f'    <parent link="{parent}"/>',
+                  f'    <parent link="{carrier_link(joint)}"/>',
                   f'    <child link="{flange.name}"/>',
-                  f"    {_origin(parent2frame @ flange.frame2flange)}",
+                  f"    {_origin(joint2frame @ flange.frame2flange)}",
                   "  </joint>"]
     lines += ["</robot>", ""]
     return "\n".join(lines)
