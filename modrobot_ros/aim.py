@@ -57,12 +57,11 @@ from pathlib import Path
 from typing import Any, Mapping, Sequence
 
 import numpy as np
-import yaml
 
 from modrobot_ros.assembly import DEFAULT_GRAVITY, Assembly
 from modrobot_ros.errors import AssemblyError, ValidationError
 from modrobot_ros.frames import inverse, rot_x, rot_z, trans_x, trans_z
-from modrobot_ros.library import derived_uid
+from modrobot_ros.library import derived_uid, read_yaml
 from modrobot_ros.records import JointParams, ModuleRecord, PartParams
 
 #: Module kinds of the cube data file.
@@ -159,13 +158,7 @@ def load_cube_library(path: str | os.PathLike[str]) -> CubeLibrary:
     :raises ValidationError: naming the entry and the field of an invalid value.
     """
     path = Path(path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
-    except OSError as err:
-        raise AssemblyError(f"cannot read the cube data file {str(path)!r}: {err}") from err
-    except yaml.YAMLError as err:
-        raise AssemblyError(f"cube data file {str(path)!r} is not valid YAML: {err}") from err
+    data = read_yaml(path, "cube data")
     where = f"cube data file {str(path)!r}"
     if not isinstance(data, Mapping) or not {"modules", "connectors", "connector_length"} <= set(
             data):
@@ -413,14 +406,7 @@ def load_aim(path: str | os.PathLike[str]) -> Aim:
     :raises AssemblyError: if the file is missing, not YAML or not a valid AIM.
     """
     path = Path(path)
-    try:
-        with open(path, encoding="utf-8") as f:
-            data = yaml.safe_load(f)
-    except OSError as err:
-        raise AssemblyError(f"cannot read the AIM file {str(path)!r}: {err}") from err
-    except yaml.YAMLError as err:
-        raise AssemblyError(f"AIM file {str(path)!r} is not valid YAML: {err}") from err
-    return Aim.from_yaml_dict(data, f"AIM file {str(path)!r}")
+    return Aim.from_yaml_dict(read_yaml(path, "AIM"), f"AIM file {str(path)!r}")
 
 
 def dyad_transform(lib: CubeLibrary, parent: CubeType, parent_port: Port, child: CubeType,

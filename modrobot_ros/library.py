@@ -50,7 +50,14 @@ def derived_uid(type_name: str, index: int) -> int:
     return int.from_bytes(digest, "big") | (1 << 63)
 
 
-def _read_yaml(path: Path, what: str) -> Any:
+def read_yaml(path: str | os.PathLike[str], what: str) -> Any:
+    """The parsed content of a YAML file, every failure an :class:`AssemblyError`.
+
+    :param path: the file.
+    :param what: what the file is, for the message (``"assembly"`` → "assembly file ...").
+    :raises AssemblyError: if the file is missing, unreadable or not valid YAML.
+    """
+    path = Path(path)
     try:
         with open(path, encoding="utf-8") as f:
             return yaml.safe_load(f)
@@ -74,7 +81,7 @@ def load_library(path: str | os.PathLike[str]) -> dict[str, Mapping[str, Any]]:
     :raises ValidationError: if an entry is invalid.
     """
     path = Path(path)
-    return _library_from_mapping(_read_yaml(path, "module library"), repr(str(path)))
+    return _library_from_mapping(read_yaml(path, "module library"), repr(str(path)))
 
 
 def make_record(library: Mapping[str, Mapping[str, Any]], type_name: str, uid: int) -> ModuleRecord:
@@ -158,7 +165,7 @@ def load_assembly(path: str | os.PathLike[str]) -> Assembly:
     """
     path = Path(path)
     where = f"assembly file {str(path)!r}"
-    data = _read_yaml(path, "assembly")
+    data = read_yaml(path, "assembly")
     if not isinstance(data, Mapping):
         raise AssemblyError(f"{where} must be a mapping")
     unknown = set(data) - {"library", "chain", "modules", "base", "gravity"}
@@ -220,7 +227,7 @@ def assembly_library(path: str | os.PathLike[str]) -> dict[str, Mapping[str, Any
     """
     path = Path(path)
     where = f"assembly file {str(path)!r}"
-    data = _read_yaml(path, "assembly")
+    data = read_yaml(path, "assembly")
     if not isinstance(data, Mapping) or "library" not in data:
         raise AssemblyError(f"{where} has no 'library:' entry")
     return _assembly_library(data["library"], path, where)
