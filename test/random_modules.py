@@ -185,6 +185,37 @@ def _acceptable(kind: str, distal: PartParams, proximal: PartParams) -> bool:
     return not (kind in ("generic", "parallel", "antiparallel") and distance < MIN_AXIS_DISTANCE)
 
 
+def _connection_kinds(rng: np.random.Generator, connections: str | Sequence[str] | None,
+                      n: int) -> list[str]:
+    """The ``n − 1`` connection kinds of :func:`random_chain` / :func:`random_tree`."""
+    if connections is None:
+        kinds = [str(k) for k in rng.choice(CONNECTION_KINDS, size=n - 1)]
+    elif isinstance(connections, str):
+        kinds = [connections] * (n - 1)
+    else:
+        kinds = list(connections)
+    if len(kinds) != n - 1 or not set(kinds) <= set(CONNECTION_KINDS):
+        raise ValueError(f"connections (={connections!r}) must be one of {CONNECTION_KINDS} "
+                         f"or a list of {n - 1} of them")
+    return kinds
+
+
+def _connect(rng: np.random.Generator, kind: str, distal: PartParams,
+             proximal: PartParams) -> tuple[PartParams, PartParams]:
+    """``distal`` and ``proximal`` with their geometry redrawn to make a ``kind`` connection.
+
+    Masses, centres of mass and inertias are kept.
+    """
+    for _ in range(10_000):
+        d, p = _random_geometry(rng), _random_geometry(rng)
+        _constrain(rng, kind, d, p)
+        new_distal = dataclasses.replace(distal, **d)
+        new_proximal = dataclasses.replace(proximal, **p)
+        if _acceptable(kind, new_distal, new_proximal):
+            return new_distal, new_proximal
+    raise RuntimeError(f"could not draw a {kind!r} connection")  # pragma: no cover
+
+
 def random_world2base(rng: np.random.Generator) -> np.ndarray:
     """A random base pose: uniform rotation, translation within ±1 m."""
     world2base = np.eye(4)
@@ -228,15 +259,7 @@ def random_chain(rng: np.random.Generator, n: int, *,
     """
     if n < 1:
         raise ValueError(f"n (={n}) must be >= 1")
-    if connections is None:
-        kinds = [str(k) for k in rng.choice(CONNECTION_KINDS, size=n - 1)]
-    elif isinstance(connections, str):
-        kinds = [connections] * (n - 1)
-    else:
-        kinds = list(connections)
-    if len(kinds) != n - 1 or not set(kinds) <= set(CONNECTION_KINDS):
-        raise ValueError(f"connections (={connections!r}) must be one of {CONNECTION_KINDS} "
-                         f"or a list of {n - 1} of them")
+    kinds = _connection_kinds(rng, connections, n)
     if joint_types is None or isinstance(joint_types, (JointType, str)):
         types = [None if joint_types is None else JointType(joint_types)] * n
     else:
@@ -250,15 +273,7 @@ def random_chain(rng: np.random.Generator, n: int, *,
             module = random_module(rng, joint_type=joint_type)
         modules.append(module)
     for k, kind in enumerate(kinds, start=1):
-        for _ in range(10_000):
-            d, p = _random_geometry(rng), _random_geometry(rng)
-            _constrain(rng, kind, d, p)
-            distal = dataclasses.replace(modules[k - 1].distal, **d)
-            proximal = dataclasses.replace(modules[k].proximal, **p)
-            if _acceptable(kind, distal, proximal):
-                break
-        else:  # pragma: no cover - the margins reject a small fraction only
-            raise RuntimeError(f"could not draw a {kind!r} connection")
+        distal, proximal = _connect(rng, kind, modules[k - 1].distal, modules[k].proximal)
         modules[k - 1] = dataclasses.replace(modules[k - 1], distal=distal)
         modules[k] = dataclasses.replace(modules[k], proximal=proximal)
     if random_mount:
@@ -332,15 +347,7 @@ def random_tree(rng: np.random.Generator, n: int, *,
         raise ValueError(f"n (={n}) must be >= 1")
     if not 1 <= max_outputs <= 8:
         raise ValueError(f"max_outputs (={max_outputs}) must be 1 to 8")
-    if connections is None:
-        kinds = [str(k) for k in rng.choice(CONNECTION_KINDS, size=n - 1)]
-    elif isinstance(connections, str):
-        kinds = [connections] * (n - 1)
-    else:
-        kinds = list(connections)
-    if len(kinds) != n - 1 or not set(kinds) <= set(CONNECTION_KINDS):
-        raise ValueError(f"connections (={connections!r}) must be one of {CONNECTION_KINDS} "
-                         f"or a list of {n - 1} of them")
+    kinds = _connection_kinds(rng, connections, n)
     modules: list[ModuleRecord] = []
     for _ in range(n):
         outputs = 1 if max_outputs == 1 or rng.random() < 0.5 else int(
@@ -358,15 +365,7 @@ def random_tree(rng: np.random.Generator, n: int, *,
         parents.append(p)
         connectors.append(c)
         kind = kinds[k - 1]
-        for _ in range(10_000):
-            d, q = _random_geometry(rng), _random_geometry(rng)
-            _constrain(rng, kind, d, q)
-            distal = dataclasses.replace(modules[p].outputs[c], **d)
-            proximal = dataclasses.replace(modules[k].proximal, **q)
-            if _acceptable(kind, distal, proximal):
-                break
-        else:  # pragma: no cover - the margins reject a small fraction only
-            raise RuntimeError(f"could not draw a {kind!r} connection")
+        distal, proximal = _connect(rng, kind, modules[p].outputs[c], modules[k].proximal)
         modules[p] = _with_output(modules[p], c, distal)
         modules[k] = dataclasses.replace(modules[k], proximal=proximal)
     if random_mount:
