@@ -660,19 +660,26 @@ def aim_to_assembly(aim: Aim, lib: CubeLibrary, *,
         return inverse(dyad_transform(lib, parent, e.parent_port, child, e.child_port)) \
             @ connector_frame(e.parent_port, parent.face_distance(e.parent_port.p))
 
-    def rigid(v: int, v2w: np.ndarray, bodies: list, outs: list) -> None:
-        """Collect what rides rigidly with row v's frame beyond edge e, starting at row w."""
+    def reach(e: Edge, root2parent: np.ndarray, bodies: list, outs: list) -> None:
+        """Collect what rides rigidly beyond edge e (``root2parent``: the walk's start frame →
+        e's parent's module frame): an active child ends the walk with an output; a passive one
+        adds its connector and body, is an output if nothing hangs on it, and is walked through."""
+        w = e.child
+        x = root2parent @ dyad_transform(lib, cubes[e.parent], e.parent_port, cubes[w],
+                                         e.child_port)
+        if active[w]:
+            outs.append((w, x @ child2in(e)))
+            return
+        bodies.append(connector_body(e).moved(x))
+        bodies.append(cubes[w].body.moved(x))
+        if not aim.children(w):
+            outs.append((w, x))
+        rigid(w, x, bodies, outs)
+
+    def rigid(v: int, root2v: np.ndarray, bodies: list, outs: list) -> None:
+        """:func:`reach` beyond every edge from row v (``root2v``: start frame → v's frame)."""
         for e in aim.children(v):
-            w = e.child
-            x = v2w @ dyad_transform(lib, cubes[v], e.parent_port, cubes[w], e.child_port)
-            if active[w]:
-                outs.append((w, x @ child2in(e)))
-                continue
-            bodies.append(connector_body(e).moved(x))
-            bodies.append(cubes[w].body.moved(x))
-            if not aim.children(w):
-                outs.append((w, x))
-            rigid(w, x, bodies, outs)
+            reach(e, root2v, bodies, outs)
 
     order = aim.bfs_order()
     rows = [v for v in order if active[v]]
@@ -700,15 +707,7 @@ def aim_to_assembly(aim: Aim, lib: CubeLibrary, *,
         (e_move,) = [e for e in aim.children(v) if e.parent_port.p == "+z"]
         bodies: list = []
         outs: list = []
-        w = e_move.child
-        x = dyad_transform(lib, cube, e_move.parent_port, cubes[w], e_move.child_port)
-        if active[w]:
-            outs.append((w, x @ child2in(e_move)))
-        else:
-            bodies += [connector_body(e_move).moved(x), cubes[w].body.moved(x)]
-            if not aim.children(w):
-                outs.append((w, x))
-            rigid(w, x, bodies, outs)
+        reach(e_move, np.eye(4), bodies, outs)
         outs.sort(key=lambda o: order.index(o[0]))
         pj2outs = [rot_z(-beta) @ t for _, t in outs]
         delta_j, dist_kin = fit_distal(pj2outs, where=where)
