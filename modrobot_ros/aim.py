@@ -448,15 +448,7 @@ def fit_proximal(in2pj: np.ndarray) -> tuple[PartParams, float]:
     :return: (the parameters, masses zero; β, rad).
     """
     z_t, o = in2pj[:3, 2], in2pj[:3, 3]
-    cross = np.cross([0.0, 0.0, 1.0], z_t)
-    if np.linalg.norm(cross) > FIT_TOL:
-        x1 = cross / np.linalg.norm(cross)
-    elif math.hypot(o[0], o[1]) > FIT_TOL:
-        x1 = np.array([o[0], o[1], 0.0]) / math.hypot(o[0], o[1])
-    else:
-        # Coaxial: any common normal; keep the target's x so that β = 0.
-        x1 = np.array([in2pj[0, 0], in2pj[1, 0], 0.0])
-        x1 = x1 / np.linalg.norm(x1) if np.linalg.norm(x1) > FIT_TOL else np.array([1.0, 0, 0])
+    x1 = _common_normal([in2pj])
     delta = -math.atan2(x1[1], x1[0])
     r1 = rot_z(-delta)[:3, :3]
     z1, o1 = r1.T @ z_t, r1.T @ o
@@ -471,6 +463,22 @@ def fit_proximal(in2pj: np.ndarray) -> tuple[PartParams, float]:
         raise AssemblyError(f"fitting the proximal part failed (residual "
                             f"{np.max(np.abs(rel - rot_z(beta))):.3g}); target {in2pj.tolist()}")
     return params, beta
+
+
+def _common_normal(targets: Sequence[np.ndarray]) -> np.ndarray:
+    """The x axis (in the xy plane of the current frame) that the step to ``targets`` starts
+    along: the common normal of z and the z axis of the first target not parallel to it; if all
+    are parallel, toward the first origin off the z axis; if all are coaxial, any normal does,
+    so the first target's own x is kept (its closing angle is then 0)."""
+    for t in targets:
+        cross = np.cross([0.0, 0.0, 1.0], t[:3, 2])
+        if np.linalg.norm(cross) > FIT_TOL:
+            return cross / np.linalg.norm(cross)
+    for t in targets:
+        if math.hypot(t[0, 3], t[1, 3]) > FIT_TOL:
+            return np.array([t[0, 3], t[1, 3], 0.0]) / math.hypot(t[0, 3], t[1, 3])
+    x1 = np.array([targets[0][0, 0], targets[0][1, 0], 0.0])
+    return x1 / np.linalg.norm(x1) if np.linalg.norm(x1) > FIT_TOL else np.array([1.0, 0, 0])
 
 
 def _snap_angle(value: float) -> float:
@@ -515,20 +523,7 @@ def fit_distal(pj2outs: Sequence[np.ndarray], *, where: str = "module"
     :return: (δ^j, rad; the parts, masses zero), reproducing every ``pj2out`` exactly.
     :raises AssemblyError: if an output cannot be expressed with the shared δ^j.
     """
-    x1 = None
-    for t in pj2outs:
-        cross = np.cross([0.0, 0.0, 1.0], t[:3, 2])
-        if np.linalg.norm(cross) > FIT_TOL:
-            x1 = cross / np.linalg.norm(cross)
-            break
-    if x1 is None:
-        for t in pj2outs:
-            if math.hypot(t[0, 3], t[1, 3]) > FIT_TOL:
-                x1 = np.array([t[0, 3], t[1, 3], 0.0]) / math.hypot(t[0, 3], t[1, 3])
-                break
-    if x1 is None:
-        x1 = np.array([pj2outs[0][0, 0], pj2outs[0][1, 0], 0.0])
-        x1 = x1 / np.linalg.norm(x1) if np.linalg.norm(x1) > FIT_TOL else np.array([1.0, 0, 0])
+    x1 = _common_normal(pj2outs)
     delta_j = math.atan2(x1[1], x1[0])
     parts = []
     for c, t in enumerate(pj2outs):
