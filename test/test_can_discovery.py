@@ -35,20 +35,11 @@ from modrobot_ros.discovery import BusState, Chain, ChainAssembler, Evaluation
 from modrobot_ros.errors import AssemblyError, BlobError, BusError, BusTimeout, ModRobotError
 from modrobot_ros.library import load_assembly
 from modrobot_ros.sim_bus import SimBus, VirtualModule
+from can_helpers import own_channel, topic_chain
 
 PAPER = "config/assemblies/paper_babac.yaml"
 ASSEMBLY = load_assembly(PAPER)
 UIDS = [m.uid for m in ASSEMBLY.modules]
-
-
-def topic_chain(sim: SimBus) -> Chain:
-    """The chain the topic backend gives for ``sim``: the reference."""
-    assembler = ChainAssembler(source="topics")
-    for ann in sim.announcements():
-        assembler.add(ann, 0.0)
-    result = assembler.evaluate(0.0)
-    assert result.state is BusState.COMPLETE, result.message
-    return result.chain
 
 
 REFERENCE = topic_chain(SimBus(ASSEMBLY))
@@ -67,14 +58,9 @@ def names_a_module(message: str) -> bool:
 
 
 @pytest.fixture
-def channel(request: pytest.FixtureRequest) -> Iterator[str]:
+def channel() -> Iterator[str]:
     """A virtual CAN channel of this test's own; fails the test if a bus or thread is left."""
-    name = f"test-can-{uuid.uuid4().hex}"
-    yield name
-    # python-can's virtual interface forgets a channel when its last bus shuts down.
-    assert name not in can.interfaces.virtual.channels, "a CAN bus was left open"
-    left = [t.name for t in threading.enumerate() if t.name.startswith("modrobot-can")]
-    assert not left, f"threads left running: {left}"
+    yield from own_channel("test-can")
 
 
 def drive(bus: CanBus, assembler: ChainAssembler, until: Callable[[Evaluation], bool], *,
@@ -207,33 +193,49 @@ def test_canbus_announces_the_topic_chain_then_repeats_without_transfer(channel:
 
 # --- 10 % frame loss and 1 % corrupted frames ----------------------------------------------------
 
-@pytest.mark.parametrize("seed", range(100))
-def test_lossy_enumeration_is_correct_or_names_the_module(channel: str, seed: int) -> None:
-    faults = FaultConfig(loss=0.10, corrupt=0.01, seed=seed)
-    with CanModuleSet(ASSEMBLY, channel=channel, faults=faults) as modules:
+def lossy(seed: int) -> FaultConfig:
+    return FaultConfig(loss=0.10, corrupt=0.01, seed=seed)
+
+
+def lossy_enumeration(assembly: Assembly, channel: str, seed: int) -> Chain | None:
+    """One enumeration of ``assembly`` under :func:`lossy` faults: the chain, or None
+    after an error that names the module (frames were lost either way)."""
+    with CanModuleSet(assembly, channel=channel, faults=lossy(seed)) as modules:
         try:
-            result = enumerate_chain(interface="virtual", channel=channel)
+            return enumerate_chain(interface="virtual", channel=channel).chain
         except ModRobotError as err:
             assert names_a_module(str(err)), str(err)
-            return
+            return None
         finally:
             assert modules.counters["lost_tx"] + modules.counters["lost_rx"] > 0
-    assert_same_chain(result.chain, REFERENCE)
+
+
+def lossy_canbus(assembly: Assembly, channel: str, seed: int, n: int,
+                 watch: Callable[[Evaluation], None]) -> Evaluation:
+    """The ``can`` backend under :func:`lossy` faults, driven until it completes with
+    ``n`` modules; ``watch`` sees every verdict on the way."""
+    with CanModuleSet(assembly, channel=channel, faults=lossy(seed)), \
+            CanBus(interface="virtual", channel=channel) as bus:
+        bus.request_scan()
+        return drive(bus, ChainAssembler(source="can"), complete_with(n), watch=watch)
+
+
+@pytest.mark.parametrize("seed", range(100))
+def test_lossy_enumeration_is_correct_or_names_the_module(channel: str, seed: int) -> None:
+    chain = lossy_enumeration(ASSEMBLY, channel, seed)
+    if chain is not None:
+        assert_same_chain(chain, REFERENCE)
 
 
 @pytest.mark.parametrize("seed", range(5))
 def test_lossy_canbus_never_completes_with_a_wrong_chain(channel: str, seed: int) -> None:
-    faults = FaultConfig(loss=0.10, corrupt=0.01, seed=seed)
     wrong: list[str] = []
 
     def watch(r: Evaluation) -> None:
         if r.state is BusState.COMPLETE and r.chain.configuration_id != REFERENCE.configuration_id:
             wrong.append(r.message)
 
-    with CanModuleSet(ASSEMBLY, channel=channel, faults=faults), \
-            CanBus(interface="virtual", channel=channel) as bus:
-        bus.request_scan()
-        drive(bus, ChainAssembler(source="can"), complete_with(5), watch=watch)
+    lossy_canbus(ASSEMBLY, channel, seed, 5, watch)
     assert not wrong
 
 
@@ -827,22 +829,14 @@ def test_branch_removed_mid_transfer_gives_the_remaining_tree(channel: str) -> N
 @pytest.mark.parametrize("seed", range(30))
 def test_lossy_tree_enumeration_is_correct_or_names_the_module(channel: str, seed: int) -> None:
     tree = random_tree(100 + seed, 6)
-    faults = FaultConfig(loss=0.10, corrupt=0.01, seed=seed)
-    with CanModuleSet(tree, channel=channel, faults=faults) as modules:
-        try:
-            result = enumerate_chain(interface="virtual", channel=channel)
-        except ModRobotError as err:
-            assert names_a_module(str(err)), str(err)
-            return
-        finally:
-            assert modules.counters["lost_tx"] + modules.counters["lost_rx"] > 0
-    assert_same_tree(result.chain, tree)
+    chain = lossy_enumeration(tree, channel, seed)
+    if chain is not None:
+        assert_same_tree(chain, tree)
 
 
 @pytest.mark.parametrize("seed", range(2))
 def test_lossy_canbus_never_completes_with_a_wrong_tree(channel: str, seed: int) -> None:
     tree = two_branch()
-    faults = FaultConfig(loss=0.10, corrupt=0.01, seed=seed)
     wrong: list[str] = []
     reference: list[str] = []
 
@@ -853,11 +847,8 @@ def test_lossy_canbus_never_completes_with_a_wrong_tree(channel: str, seed: int)
             except AssertionError as err:
                 wrong.append(f"{r.message}: {err}")
 
-    with CanModuleSet(tree, channel=channel, faults=faults), \
-            CanBus(interface="virtual", channel=channel) as bus:
-        bus.request_scan()
-        result = drive(bus, ChainAssembler(source="can"), complete_with(4), watch=watch)
-        reference.append(result.chain.configuration_id)
+    result = lossy_canbus(tree, channel, seed, 4, watch)
+    reference.append(result.chain.configuration_id)
     assert not wrong and reference
 
 

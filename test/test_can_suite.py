@@ -40,12 +40,10 @@ import subprocess
 import sys
 import threading
 import time
-import uuid
 from pathlib import Path
 from typing import Callable, Iterator
 
 import can
-import can.interfaces.virtual
 import numpy as np
 import pytest
 import rclpy
@@ -63,12 +61,13 @@ from modrobot_ros import can_protocol as cp
 from modrobot_ros.bus.can_bus import enumerate_chain
 from modrobot_ros.can_firmware import CanModuleSet
 from modrobot_ros.can_runtime import CycleSample, RuntimeChain, RuntimeMaster, bus_load
-from modrobot_ros.discovery import BusState, Chain, ChainAssembler
+from modrobot_ros.discovery import Chain
 from modrobot_ros.errors import ValidationError
 from modrobot_ros.library import load_assembly
 from modrobot_ros.nodes.can_stack import create_stack
 from modrobot_ros.nodes.common import LATCHED_QOS
 from modrobot_ros.sim_bus import SimBus
+from can_helpers import own_channel, topic_chain
 from ros_helpers import domain_id_for
 
 PAPER = "config/assemblies/paper_babac.yaml"
@@ -83,25 +82,10 @@ RECORD = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
 pytestmark = pytest.mark.timeout(240)
 
 
-def topic_chain(sim: SimBus) -> Chain:
-    """The chain the topic backend gives for ``sim``: the reference."""
-    assembler = ChainAssembler(source="topics")
-    for ann in sim.announcements():
-        assembler.add(ann, 0.0)
-    result = assembler.evaluate(0.0)
-    assert result.state is BusState.COMPLETE, result.message
-    return result.chain
-
-
 @pytest.fixture
 def channel() -> Iterator[str]:
     """A virtual CAN channel of this test's own; fails the test if a bus or thread is left."""
-    name = f"test-can-suite-{uuid.uuid4().hex}"
-    yield name
-    # python-can's virtual interface forgets a channel when its last bus shuts down.
-    assert name not in can.interfaces.virtual.channels, "a CAN bus was left open"
-    left = [t.name for t in threading.enumerate() if t.name.startswith("modrobot-can")]
-    assert not left, f"threads left running: {left}"
+    yield from own_channel("test-can-suite")
 
 
 def wait_for(predicate: Callable[[], bool], timeout: float, what: str) -> None:
