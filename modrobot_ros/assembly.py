@@ -163,7 +163,6 @@ class Assembly:
     @classmethod
     def chain(cls, modules: Sequence[ModuleRecord], *, world2base: np.ndarray | None = None,
               gravity: Sequence[float] = DEFAULT_GRAVITY) -> "Assembly":
-        """A serial chain of ``modules``, base first."""
-        return cls(modules=tuple(modules), parents=tuple(range(-1, len(modules) - 1)),
-                   parent_connectors=(0,) * len(modules), world2base=np.eye(4) if world2base is None else world2base,
-                   gravity=np.asarray(gravity, dtype=np.float64))
+        """A serial chain of ``modules``, base first: each on connector 0 of the one before."""
+        return cls.tree(modules, range(-1, len(modules) - 1), world2base=world2base,
+                        gravity=gravity)
