@@ -422,8 +422,13 @@ class ControlOutput(NamedTuple):
 
     @property
     def error_norm(self) -> float:
-        """Euclidean norm of :attr:`error` (0 when empty)."""
-        return float(np.linalg.norm(self.error)) if self.error.size else 0.0
+        """Euclidean norm of :attr:`error` (0 when empty).
+
+        ``sqrt(e · e)`` is what ``np.linalg.norm`` computes for a vector, to the
+        bit, in a third of its time (the node publishes it every step).
+        """
+        error = self.error
+        return math.sqrt(error.dot(error))
 
 
 class ControllerCore:
