@@ -105,6 +105,22 @@ def _doubles(x: np.ndarray) -> array.array:
     return out
 
 
+def _write_doubles(msg, field: str, x: np.ndarray) -> None:
+    """Set the float64[] ``field`` of a reused message ``msg`` to the float64 array ``x``.
+
+    A field of ``x``'s size is overwritten in place through a memoryview, which
+    skips both a new ``array.array`` and the field's type-checking setter (a
+    fifth of their cost; ``bench/control_step.py``, "callback"): the sizes
+    change only with the controller's state. Publishing serialises the
+    message, so overwriting it after a publish changes nothing already sent.
+    """
+    values = getattr(msg, field)
+    if len(values) == x.size:
+        memoryview(values)[:] = x
+    else:
+        setattr(msg, field, _doubles(x))
+
+
 class ControllerNode(Node):
     """ROS adapter: joint states, model, bus status and goals → ControllerCore → efforts.
 
@@ -317,7 +333,7 @@ class ControllerNode(Node):
         else:
             out = self._update(msg)
         if out.effort.size:
-            self._command.data = _doubles(out.effort)
+            _write_doubles(self._command, "data", out.effort)
             self._command_pub.publish(self._command)
         self._publish_state(out, msg)
         self._log_transition(out, now)
@@ -339,13 +355,13 @@ class ControllerNode(Node):
         s.state = int(out.state)
         s.configuration_id = self.core.configuration_id
         s.reference_time = float(out.reference_time)
-        s.q_ref = _doubles(out.q_ref)
-        s.dq_ref = _doubles(out.dq_ref)
-        s.q = _doubles(out.q)
-        s.dq = _doubles(out.dq)
-        s.error = _doubles(out.error)
+        _write_doubles(s, "q_ref", out.q_ref)
+        _write_doubles(s, "dq_ref", out.dq_ref)
+        _write_doubles(s, "q", out.q)
+        _write_doubles(s, "dq", out.dq)
+        _write_doubles(s, "error", out.error)
         s.error_norm = out.error_norm
-        s.effort = _doubles(out.effort)
+        _write_doubles(s, "effort", out.effort)
         s.message = out.message
         self._state_pub.publish(s)
 
