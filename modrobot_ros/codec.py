@@ -47,8 +47,8 @@ Precision: the uid, the type name and the joint type are stored exactly. Every
 other value is rounded to the nearest float32: a relative error of at most
 2**-24 ≈ 6e-8 for magnitudes >= 2**-126 ≈ 1.2e-38, an absolute error of at most
 2**-150 below that. :func:`quantize` gives the record as the blob stores it.
-The off-diagonal inertia entries are stored once each, as the mean of the two
-symmetric entries of the record's tensor.
+The off-diagonal inertia entries are stored once each: a record's tensor is
+exactly symmetric (PartParams stores the mean of each pair it was given).
 
 All values are SI, in the units and frames of :mod:`modrobot_ros.records`.
 
@@ -73,6 +73,7 @@ from modrobot_ros.records import (
     ModuleRecord,
     PartParams,
     inertia_from_six,
+    inertia_to_six,
 )
 
 #: First two bytes of every blob, of every format version.
@@ -222,15 +223,8 @@ def _writable_version(version: int | None, n_outputs: int, what: str) -> int:
 
 
 def _part_values(part: PartParams) -> list[float]:
-    i = part.inertia
-    # The record accepts a tensor that is symmetric to within INERTIA_RTOL;
-    # the blob has room for one value per pair, so store their mean.
     return [part.a, part.alpha, part.p, part.n, part.delta, part.mass,
-            *(float(x) for x in part.com),
-            float(i[0, 0]), float(i[1, 1]), float(i[2, 2]),
-            0.5 * (float(i[0, 1]) + float(i[1, 0])),
-            0.5 * (float(i[0, 2]) + float(i[2, 0])),
-            0.5 * (float(i[1, 2]) + float(i[2, 1]))]
+            *(float(x) for x in part.com), *inertia_to_six(part.inertia)]
 
 
 def _payload_values(record: ModuleRecord) -> list[float]:
