@@ -137,11 +137,17 @@ _PART_FIELDS = ("a", "alpha", "p", "n", "delta", "mass", "com.x", "com.y", "com.
                 "inertia.ixy", "inertia.ixz", "inertia.iyz")
 _JOINT_FIELDS = ("delta", "friction", "position_min", "position_max",
                  "velocity_max", "effort_max")
+
+
+def _fields(part_names: tuple[str, ...]) -> tuple[str, ...]:
+    """Payload value names in blob order for the parts ``part_names`` (proximal first)."""
+    return (tuple(f"{part_names[0]}.{f}" for f in _PART_FIELDS)
+            + tuple(f"joint.{f}" for f in _JOINT_FIELDS)
+            + tuple(f"{name}.{f}" for name in part_names[1:] for f in _PART_FIELDS))
+
+
 #: Names of the 36 payload values of a version-1 blob, in blob order.
-PAYLOAD_FIELDS: tuple[str, ...] = (
-    tuple(f"proximal.{f}" for f in _PART_FIELDS)
-    + tuple(f"joint.{f}" for f in _JOINT_FIELDS)
-    + tuple(f"distal.{f}" for f in _PART_FIELDS))
+PAYLOAD_FIELDS: tuple[str, ...] = _fields(("proximal", "distal"))
 
 _OFFSET_VERSION = 2
 _OFFSET_FLAGS = 3
@@ -169,14 +175,10 @@ def blob_size(n_outputs: int = 1, *, version: int | None = None) -> int:
     :raises ValidationError: if ``n_outputs`` or ``version`` is out of range, or
         version 1 is asked for several outputs.
     """
-    if isinstance(n_outputs, bool) or not isinstance(n_outputs, (int, np.integer)):
-        raise ValidationError(f"n_outputs (={n_outputs!r}) must be an integer")
-    if not 1 <= n_outputs <= OUTPUTS_MAX:
-        raise ValidationError(f"n_outputs (={n_outputs}) must be in 1..{OUTPUTS_MAX}")
-    version = _writable_version(version, int(n_outputs), "a blob")
+    n_outputs, version = _blob_args(n_outputs, version)
     if version == FORMAT_VERSION_1:
         return BLOB_SIZE
-    return BLOB_SIZE_V2_FIXED + PART_SIZE * int(n_outputs)
+    return BLOB_SIZE_V2_FIXED + PART_SIZE * n_outputs
 
 
 def payload_fields(n_outputs: int = 1, *, version: int | None = None) -> tuple[str, ...]:
@@ -191,11 +193,16 @@ def payload_fields(n_outputs: int = 1, *, version: int | None = None) -> tuple[s
     :return: 36 names for version 1, 21 + 15·``n_outputs`` for version 2.
     :raises ValidationError: as :func:`blob_size`.
     """
-    blob_size(n_outputs, version=version)  # validates both arguments
-    names = _part_names(int(n_outputs), _writable_version(version, int(n_outputs), "a blob"))
-    return (tuple(f"{names[0]}.{f}" for f in _PART_FIELDS)
-            + tuple(f"joint.{f}" for f in _JOINT_FIELDS)
-            + tuple(f"{name}.{f}" for name in names[1:] for f in _PART_FIELDS))
+    return _fields(_part_names(*_blob_args(n_outputs, version)))
+
+
+def _blob_args(n_outputs: int, version: int | None) -> tuple[int, int]:
+    """``n_outputs`` and the format version of :func:`blob_size`'s arguments, checked."""
+    if isinstance(n_outputs, bool) or not isinstance(n_outputs, (int, np.integer)):
+        raise ValidationError(f"n_outputs (={n_outputs!r}) must be an integer")
+    if not 1 <= n_outputs <= OUTPUTS_MAX:
+        raise ValidationError(f"n_outputs (={n_outputs}) must be in 1..{OUTPUTS_MAX}")
+    return int(n_outputs), _writable_version(version, int(n_outputs), "a blob")
 
 
 def _part_names(n_outputs: int, version: int) -> tuple[str, ...]:
