@@ -205,9 +205,9 @@ def _coriolis_by_lagrangian_differences(
     return m_dot_dq - 0.5 * grad, m_dot_dq, grad
 
 
-@pytest.mark.parametrize("n, seed", RANDOM_CASES[:-1])
-def test_coriolis_matches_lagrangian_finite_differences(n, seed):
-    arm, (q, dq, _) = _chain(n, seed)
+def _assert_coriolis_matches_lagrangian_differences(arm: ReferenceArm, q: np.ndarray,
+                                                    dq: np.ndarray) -> np.ndarray:
+    """Assert ``arm.coriolis(q, dq)`` equals its Lagrangian finite differences; return it."""
     c = arm.coriolis(q, dq)
     c_fd, m_dot_dq, grad = _coriolis_by_lagrangian_differences(arm, q, dq)
     # Every term is a derivative of the kinetic energy T by q (per rad or m),
@@ -215,6 +215,13 @@ def test_coriolis_matches_lagrangian_finite_differences(n, seed):
     # the prismatic axes parallel to the first one).
     scale = max(np.max(np.abs(m_dot_dq)), np.max(np.abs(grad)), dq @ arm.mass_matrix(q) @ dq)
     np.testing.assert_allclose(c, c_fd, rtol=0, atol=FD_RTOL * scale)
+    return c
+
+
+@pytest.mark.parametrize("n, seed", RANDOM_CASES[:-1])
+def test_coriolis_matches_lagrangian_finite_differences(n, seed):
+    arm, (q, dq, _) = _chain(n, seed)
+    c = _assert_coriolis_matches_lagrangian_differences(arm, q, dq)
     # c is quadratic in dq: c(q, 0) = 0 and c(q, 2 dq) = 4 c(q, dq).
     np.testing.assert_allclose(arm.coriolis(q, 0 * dq), 0.0, rtol=0, atol=0)
     np.testing.assert_allclose(arm.coriolis(q, 2 * dq), 4 * c, rtol=0,
@@ -530,10 +537,7 @@ def test_tree_mass_matrix_symmetric_positive_definite(n, seed):
 @pytest.mark.parametrize("n, seed", TREE_CASES)
 def test_tree_coriolis_matches_lagrangian_finite_differences(n, seed):
     arm, (q, dq, _) = _tree(n, seed)
-    c = arm.coriolis(q, dq)
-    c_fd, m_dot_dq, grad = _coriolis_by_lagrangian_differences(arm, q, dq)
-    scale = max(np.max(np.abs(m_dot_dq)), np.max(np.abs(grad)), dq @ arm.mass_matrix(q) @ dq)
-    np.testing.assert_allclose(c, c_fd, rtol=0, atol=FD_RTOL * scale)
+    _assert_coriolis_matches_lagrangian_differences(arm, q, dq)
 
 
 @pytest.mark.parametrize("n, seed", TREE_CASES)

@@ -26,7 +26,7 @@ from modrobot_ros.assembly import Assembly
 from modrobot_ros.errors import AssemblyError, ModelError
 from modrobot_ros.library import load_assembly
 from modrobot_ros.model import RobotModel
-from modrobot_ros.synthesis import synthesize
+from modrobot_ros.synthesis import DHModel, synthesize
 from modrobot_ros.urdf import to_urdf
 from random_modules import (random_chain, random_module, random_multi_output_module,
                             random_state, random_tree)
@@ -42,6 +42,35 @@ def close(actual: np.ndarray, expected: np.ndarray, tol: float = TOL) -> bool:
         1.0, float(np.max(np.abs(expected), initial=0.0)))
 
 
+def assert_joint_axes(ref: ReferenceArm, frames: list[np.ndarray], q: np.ndarray) -> None:
+    """The joint of module k acts on z of D-H frame k+1, whose origin lies on the
+    joint axis (through PJ_k, not necessarily at it)."""
+    axes_o, axes_z = ref.joint_axes(q)
+    for k in range(axes_z.shape[1]):
+        z, o = frames[k + 1][:3, 2], frames[k + 1][:3, 3]
+        assert close(z, axes_z[:, k]), f"joint axis {k}"
+        offset = o - axes_o[:, k]
+        assert close(offset - (offset @ z) * z, np.zeros(3)), f"axis line {k}"
+
+
+def assert_dynamics_match(ref: ReferenceArm, dh: DHModel, robot: RobotModel, q: np.ndarray,
+                          dq: np.ndarray, ddq: np.ndarray) -> None:
+    """M, g, c and tau of the numpy NE_mod and of Pinocchio vs the reference, and
+    id(fd(tau)) == tau with fd from Pinocchio's ABA and id from the reference."""
+    m_ref, g_ref = ref.mass_matrix(q), ref.gravity(q)
+    c_ref, tau_ref = ref.coriolis(q, dq), ref.inverse_dynamics(q, dq, ddq)
+    assert close(ne.mass_matrix(dh, q), m_ref), "NE M"
+    assert close(robot.mass_matrix(q), m_ref), "Pinocchio M"
+    assert close(ne.gravity(dh, q), g_ref), "NE g"
+    assert close(robot.gravity(q), g_ref), "Pinocchio g"
+    assert close(ne.coriolis(dh, q, dq), c_ref), "NE c"
+    assert close(robot.coriolis(q, dq), c_ref), "Pinocchio c"
+    assert close(ne.rnea(dh, q, dq, ddq), tau_ref), "NE tau"
+    assert close(robot.inverse_dynamics(q, dq, ddq), tau_ref), "Pinocchio tau"
+    ddq_fd = robot.forward_dynamics(q, dq, tau_ref)
+    assert close(ref.inverse_dynamics(q, dq, ddq_fd), tau_ref), "fd/id round trip"
+
+
 def compare_all(assembly: Assembly, rng: np.random.Generator, states: int = 3) -> None:
     """FK, Jacobian, g, M, c, tau and forward dynamics of all three models vs the reference."""
     ref = ReferenceArm(assembly)
@@ -53,32 +82,9 @@ def compare_all(assembly: Assembly, rng: np.random.Generator, states: int = 3) -
         assert close(dh.flange(q), ref.flange(q)), "D-H flange"
         assert close(robot.flange(q), ref.flange(q)), "Pinocchio flange"
         frames = dh.frames(q)
-        axes_o, axes_z = ref.joint_axes(q)
-        for k in range(dh.nq):
-            # The joint of module k acts on z of D-H frame k+1 through its origin.
-            z = frames[k + 1][:3, 2]
-            o = frames[k + 1][:3, 3]
-            assert close(z, axes_z[:, k]), f"joint axis {k}"
-            # The D-H origin lies on the joint axis, not necessarily at PJ.
-            offset = o - axes_o[:, k]
-            assert close(offset - (offset @ z) * z, np.zeros(3)), f"axis line {k}"
+        assert_joint_axes(ref, frames, q)
         assert close(robot.jacobian(q), ref.jacobian(q)), "Jacobian"
-        # Dynamics.
-        m_ref = ref.mass_matrix(q)
-        g_ref = ref.gravity(q)
-        c_ref = ref.coriolis(q, dq)
-        tau_ref = ref.inverse_dynamics(q, dq, ddq)
-        assert close(ne.mass_matrix(dh, q), m_ref), "NE M"
-        assert close(robot.mass_matrix(q), m_ref), "Pinocchio M"
-        assert close(ne.gravity(dh, q), g_ref), "NE g"
-        assert close(robot.gravity(q), g_ref), "Pinocchio g"
-        assert close(ne.coriolis(dh, q, dq), c_ref), "NE c"
-        assert close(robot.coriolis(q, dq), c_ref), "Pinocchio c"
-        assert close(ne.rnea(dh, q, dq, ddq), tau_ref), "NE tau"
-        assert close(robot.inverse_dynamics(q, dq, ddq), tau_ref), "Pinocchio tau"
-        # id(fd(tau)) == tau, with fd from Pinocchio's ABA and id from the reference.
-        ddq_fd = robot.forward_dynamics(q, dq, tau_ref)
-        assert close(ref.inverse_dynamics(q, dq, ddq_fd), tau_ref), "fd/id round trip"
+        assert_dynamics_match(ref, dh, robot, q, dq, ddq)
 
 
 def test_paper_arm_against_reference() -> None:
@@ -261,13 +267,7 @@ def compare_tree(assembly: Assembly, rng: np.random.Generator, states: int = 2) 
         for k, (f_dh, f_pin) in enumerate(zip(frames, pin_frames)):
             assert close(f_pin, f_dh), f"Pinocchio dh_{k}"
         assert close(frames[0], assembly.world2base)
-        axes_o, axes_z = ref.joint_axes(q)
-        for k in range(n):
-            # Frame k+1 is on the axis of joint k (through PJ_k, not necessarily at it).
-            z, o = frames[k + 1][:3, 2], frames[k + 1][:3, 3]
-            assert close(z, axes_z[:, k]), f"joint axis {k}"
-            offset = o - axes_o[:, k]
-            assert close(offset - (offset @ z) * z, np.zeros(3)), f"axis line {k}"
+        assert_joint_axes(ref, frames, q)
         for e, (k, c, world2out) in enumerate(ref.free_connector_frames(q)):
             # End frame N+1+e sits at the free connector's origin, z along z_out.
             assert (k, c) == ends[e]
@@ -275,18 +275,7 @@ def compare_tree(assembly: Assembly, rng: np.random.Generator, states: int = 2) 
             assert close(frames[n + 1 + e][:3, 2], world2out[:3, 2]), f"end axis {k}/{c}"
         for name, leaf in zip(robot.flange_names, ref.leaves):
             assert close(robot.jacobian(q, frame=name), ref.jacobian(q, leaf)), f"J {name}"
-        m_ref, g_ref = ref.mass_matrix(q), ref.gravity(q)
-        c_ref, tau_ref = ref.coriolis(q, dq), ref.inverse_dynamics(q, dq, ddq)
-        assert close(ne.mass_matrix(dh, q), m_ref), "NE M"
-        assert close(robot.mass_matrix(q), m_ref), "Pinocchio M"
-        assert close(ne.gravity(dh, q), g_ref), "NE g"
-        assert close(robot.gravity(q), g_ref), "Pinocchio g"
-        assert close(ne.coriolis(dh, q, dq), c_ref), "NE c"
-        assert close(robot.coriolis(q, dq), c_ref), "Pinocchio c"
-        assert close(ne.rnea(dh, q, dq, ddq), tau_ref), "NE tau"
-        assert close(robot.inverse_dynamics(q, dq, ddq), tau_ref), "Pinocchio tau"
-        ddq_fd = robot.forward_dynamics(q, dq, tau_ref)
-        assert close(ref.inverse_dynamics(q, dq, ddq_fd), tau_ref), "fd/id round trip"
+        assert_dynamics_match(ref, dh, robot, q, dq, ddq)
 
 
 # 240 random trees of 1-15 modules: modules with 1-3 output connectors (extra
