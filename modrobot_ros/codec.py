@@ -397,7 +397,7 @@ def decode(blob: bytes | bytearray | memoryview) -> ModuleRecord:
             f"(payload) + {CRC.size} (CRC) = {expected_size} ({what})")
     crc_offset = HEADER.size + length
     (stored_crc,) = CRC.unpack_from(data, crc_offset)
-    computed_crc = zlib.crc32(memoryview(data)[:crc_offset]) & 0xFFFFFFFF
+    computed_crc = blob_crc(data)  # the size check above put the CRC in the last 4 bytes
     if stored_crc != computed_crc:
         raise BlobError(
             f"CRC mismatch: stored CRC-32 at offset {crc_offset} is {stored_crc:#010x}, "
