@@ -60,6 +60,11 @@ Frame = tuple[int, bytes]
 _UID_END = 14
 
 
+def _header_uid(head: bytes) -> int | None:
+    """The uid in the header of a blob (or of its first bytes), unverified; None if too short."""
+    return int.from_bytes(head[6:_UID_END], "little") if len(head) >= _UID_END else None
+
+
 @dataclasses.dataclass(frozen=True)
 class Timing:
     """How long the controller waits and how often it asks again (``docs/can_protocol.md`` §3.5).
@@ -425,10 +430,8 @@ class _Engine:
 
     @staticmethod
     def _uid_hint(t: _Transfer) -> str:
-        head = t.parts.prefix() if t.parts is not None else b""
-        if len(head) >= _UID_END:
-            return f", uid {int.from_bytes(head[6:_UID_END], 'little'):#018x} (unverified)"
-        return ""
+        uid = _header_uid(t.parts.prefix()) if t.parts is not None else None
+        return "" if uid is None else f", uid {uid:#018x} (unverified)"
 
     def _entry(self, position: int, t: _Transfer, *, strict: bool, parent: int = -1,
                parent_connector: int = 0) -> ModuleEntry:
@@ -438,7 +441,7 @@ class _Engine:
             record = codec.decode(blob)
             uid, error = record.uid, ""
         except BlobError as err:
-            uid = int.from_bytes(blob[6:_UID_END], "little") if len(blob) >= _UID_END else 0
+            uid = _header_uid(blob) or 0
             if strict:
                 raise BlobError(
                     f"module at position {position} (node {t.node}, uid {uid:#018x} by its "
