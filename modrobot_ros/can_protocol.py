@@ -109,7 +109,6 @@ OP_ASSIGN = 0x02       # the selected module without node id takes it; node n re
 OP_ENABLE_NEXT = 0x03  # node n raises its enable output c (selects the module plugged into c)
 OP_INFO_REQ = 0x04     # node n re-sends INFO
 OP_BLOB_REQ = 0x05     # node n sends the requested segments
-CTRL_OPS = frozenset({OP_RESET, OP_ASSIGN, OP_ENABLE_NEXT, OP_INFO_REQ, OP_BLOB_REQ})
 
 #: Sessions are 4 bits: a RESET starts session s, and every later CTRL frame,
 #: INFO and heartbeat carries it, so stale frames and modules that missed the
