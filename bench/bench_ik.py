@@ -4,8 +4,8 @@ Targets are flange poses of random configurations within the joint limits
 (so they are reachable), drawn from a fixed seed. Two starts per target:
 
 * ``random``: the solver's default, a pseudo-random start within the limits
-  with up to 20 restarts (what ``~/solve_ik`` and ``modrobot_inspect --ik``
-  do without a seed);
+  with up to 40 restarts, the IKOptions default (what ``~/solve_ik`` and
+  ``modrobot_inspect --ik`` do without a seed);
 * ``near``: seeded 0.2 rad (0.02 m for a prismatic joint) off the
   configuration the target came from, per joint, uniformly: the controller's
   ``~/move_to_pose`` case, which seeds with the current reference.
