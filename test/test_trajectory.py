@@ -65,19 +65,29 @@ def random_points(rng: np.random.Generator, count: int, nq: int, *, t0: float = 
                             rng.uniform(-5, 5, nq)) for t in times]
 
 
+
+def random_quintic(rng: np.random.Generator, *, max_nq: int):
+    """``(q0, qf, t_f, quintic(q0, qf, t_f), scale)``: 1 to ``max_nq`` joints, ends
+    within ±2, t_f in 0.1–5 s; ``scale`` is the size of (q, dq, ddq) for tolerances.
+
+    Both sides of a comparison are ~10 flops on O(1) numbers scaled by 1/t_f^k
+    (t_f >= 0.1, so ddq is up to ~|h|·6/t_f² ≈ 2e3): 1e3 eps relative to
+    ``scale`` is loose enough.
+    """
+    nq = int(rng.integers(1, max_nq + 1))
+    q0, qf = rng.uniform(-2, 2, nq), rng.uniform(-2, 2, nq)
+    t_f = float(rng.uniform(0.1, 5.0))
+    scale = np.array([1.0, 1.0 / t_f, 1.0 / t_f**2]) * (1 + np.abs(qf - q0).max())
+    return q0, qf, t_f, quintic(q0, qf, t_f), scale
+
+
 # --------------------------------------------------------------------------- the paper's quintic
 
 @pytest.mark.parametrize("seed", range(10), ids=lambda s: f"seed{s}")
 def test_quintic_is_minimum_jerk(seed):
     rng = np.random.default_rng(seed)
-    nq = int(rng.integers(1, 7))
-    q0, qf = rng.uniform(-2, 2, nq), rng.uniform(-2, 2, nq)
-    t_f = float(rng.uniform(0.1, 5.0))
-    traj = quintic(q0, qf, t_f)
+    q0, qf, t_f, traj, scale = random_quintic(rng, max_nq=6)
     assert traj.duration == t_f
-    # Both sides are ~10 flops on O(1) numbers scaled by 1/t_f^k (t_f >= 0.1, so
-    # ddq is up to ~|h|·6/t_f² ≈ 2e3): 1e3 eps relative to that scale is loose enough.
-    scale = np.array([1.0, 1.0 / t_f, 1.0 / t_f**2]) * (1 + np.abs(qf - q0).max())
     for t in np.concatenate([np.linspace(0.0, t_f, 23)[1:-1], [1e-9 * t_f, t_f * (1 - 1e-9)]]):
         for got, want, sc in zip(traj.sample(float(t)), min_jerk(q0, qf, t_f, t), scale):
             np.testing.assert_allclose(got, want, rtol=0, atol=1e3 * EPS * sc)
@@ -245,13 +255,9 @@ def sample_into(traj: PiecewiseQuintic, t: float):
 def test_sample_into_is_minimum_jerk(seed):
     """The controller's evaluation (one matrix product) against the closed form."""
     rng = np.random.default_rng(seed)
-    nq = int(rng.integers(1, 8))
-    q0, qf = rng.uniform(-2, 2, nq), rng.uniform(-2, 2, nq)
-    t_f = float(rng.uniform(0.1, 5.0))
-    traj = quintic(q0, qf, t_f)
-    # Tolerance as in test_quintic_is_minimum_jerk: the monomial form sums six
-    # O(|h|) terms, the same order of rounding as the nested form.
-    scale = np.array([1.0, 1.0 / t_f, 1.0 / t_f**2]) * (1 + np.abs(qf - q0).max())
+    # The monomial form sums six O(|h|) terms, the same order of rounding as the
+    # nested form: the tolerance of test_quintic_is_minimum_jerk holds.
+    q0, qf, t_f, traj, scale = random_quintic(rng, max_nq=7)
     # Forward as a control loop samples, then in a random order (the segment
     # remembered from the last call must never be used outside its span).
     times = np.linspace(0.0, t_f, 23)[1:-1]
