@@ -122,13 +122,14 @@ def assert_float32_close(original: ModuleRecord, decoded: ModuleRecord) -> None:
 
 
 def with_crc(body: bytes) -> bytes:
-    """``body`` (bytes 0..173) followed by a correct CRC."""
+    """``body`` (every byte before the CRC) followed by a correct CRC."""
     return body + struct.pack("<I", zlib.crc32(body))
 
 
 def patch(blob: bytes, offset: int, new: bytes, *, fix_crc: bool) -> bytes:
+    """``blob`` with ``new`` written at ``offset``; the CRC is its last 4 bytes (any version)."""
     out = blob[:offset] + new + blob[offset + len(new):]
-    return with_crc(out[:OFF_CRC]) if fix_crc else out
+    return with_crc(out[:-4]) if fix_crc else out
 
 
 def set_f32(blob: bytes, slot: str, value: float) -> bytes:
@@ -138,6 +139,17 @@ def set_f32(blob: bytes, slot: str, value: float) -> bytes:
 
 def set_u8(blob: bytes, offset: int, value: int) -> bytes:
     return patch(blob, offset, bytes([value]), fix_crc=False)
+
+
+def assert_rejected(blob, needle: str) -> None:
+    """decode raises exactly BlobError, whose message contains ``needle``; a rejection of the
+    values keeps the ValidationError as its cause."""
+    with pytest.raises(BlobError) as info:
+        decode(blob)
+    assert type(info.value) is BlobError
+    assert needle in str(info.value), str(info.value)
+    if "invalid values" in str(info.value):
+        assert isinstance(info.value.__cause__, ValidationError)
 
 
 def reference_crc32(data: bytes) -> int:
@@ -537,12 +549,7 @@ _CRC_B = struct.unpack_from("<I", _B, OFF_CRC)[0]
                  "inertia about the connector origin is too small", id="inertia-below-steiner"),
 ])
 def test_malformed_blob(blob, needle: str) -> None:
-    with pytest.raises(BlobError) as info:
-        decode(blob)
-    assert type(info.value) is BlobError
-    assert needle in str(info.value), str(info.value)
-    if "invalid values" in str(info.value):
-        assert isinstance(info.value.__cause__, ValidationError)
+    assert_rejected(blob, needle)
 
 
 def test_released_memoryview() -> None:
@@ -771,14 +778,8 @@ def assert_outputs_float32_close(original: ModuleRecord, decoded: ModuleRecord) 
         assert np.array_equal(part.inertia, part.inertia.T)
 
 
-def patch_any(blob: bytes, offset: int, new: bytes, *, fix_crc: bool) -> bytes:
-    """``patch`` for a blob of any size: the CRC is its last 4 bytes."""
-    out = blob[:offset] + new + blob[offset + len(new):]
-    return with_crc(out[:-4]) if fix_crc else out
-
-
 def set_f32_v2(blob: bytes, slot: str, value: float) -> bytes:
-    return patch_any(blob, V2_SLOT[slot], struct.pack("<f", value), fix_crc=True)
+    return patch(blob, V2_SLOT[slot], struct.pack("<f", value), fix_crc=True)
 
 
 # --------------------------------------------------------------------------- v2 layout
@@ -931,11 +932,11 @@ _LEN = OFF_LENGTH
 
 
 def _count(blob: bytes, k: int) -> bytes:
-    return patch_any(blob, V2_OFF_COUNT, bytes([k]), fix_crc=False)
+    return patch(blob, V2_OFF_COUNT, bytes([k]), fix_crc=False)
 
 
 def _length(blob: bytes, n: int) -> bytes:
-    return patch_any(blob, _LEN, n.to_bytes(2, "little"), fix_crc=False)
+    return patch(blob, _LEN, n.to_bytes(2, "little"), fix_crc=False)
 
 
 @pytest.mark.parametrize("blob, needle", [
@@ -954,13 +955,13 @@ def _length(blob: bytes, n: int) -> bytes:
     pytest.param(_count(_B2, 0), "bad output count: 0 at offset 30; format version 2 holds "
                  "1 to 8 output connectors", id="count-0"),
     pytest.param(_count(_B2, 9), "bad output count: 9 at offset 30", id="count-9"),
-    pytest.param(patch_any(_B2, V2_OFF_COUNT, b"\xff", fix_crc=True),
+    pytest.param(patch(_B2, V2_OFF_COUNT, b"\xff", fix_crc=True),
                  "bad output count: 255 at offset 30", id="count-255-crc-fixed"),
     # wrong length for the declared output count
     pytest.param(_count(_B2, 3), "bad length: payload length field at offset 4 is 205, format "
                  "version 2 with 3 output connectors (count at offset 30) needs 1 + 84 + 3 × 60 "
                  "= 265", id="count-3-length-205"),
-    pytest.param(patch_any(_B2, V2_OFF_COUNT, b"\x01", fix_crc=True),
+    pytest.param(patch(_B2, V2_OFF_COUNT, b"\x01", fix_crc=True),
                  "is 205, format version 2 with 1 output connector (count at offset 30) needs "
                  "1 + 84 + 1 × 60 = 145", id="count-1-length-205"),
     pytest.param(_length(_B2, 204), "payload length field at offset 4 is 204, format version 2 "
@@ -983,13 +984,13 @@ def _length(blob: bytes, n: int) -> bytes:
     pytest.param(set_u8(_B2, OFF_FLAGS, 0x03), "unknown joint type code 3 at offset 3",
                  id="joint-code-3"),
     # CRC mismatch
-    pytest.param(patch_any(_B2, 235, b"\0\0\0\0", fix_crc=False),
+    pytest.param(patch(_B2, 235, b"\0\0\0\0", fix_crc=False),
                  f"CRC mismatch: stored CRC-32 at offset 235 is 0x00000000, CRC-32 of bytes "
                  f"0..234 is {_CRC_B2:#010x}", id="crc-zeroed"),
-    pytest.param(patch_any(_B2, V2_SLOT["distal[1].a"], b"\x00", fix_crc=False),
+    pytest.param(patch(_B2, V2_SLOT["distal[1].a"], b"\x00", fix_crc=False),
                  "CRC mismatch", id="crc-extra-output-byte"),
     # type name (CRC fixed)
-    pytest.param(patch_any(_B2, OFF_NAME, b"b\xe9", fix_crc=True),
+    pytest.param(patch(_B2, OFF_NAME, b"b\xe9", fix_crc=True),
                  "type name of blob of module 0x0000000000000001 is not ASCII: byte 0xe9 at "
                  "offset 15", id="name-non-ascii"),
     # non-finite and out-of-range values (CRC recomputed), named by connector
@@ -1011,12 +1012,7 @@ def _length(blob: bytes, n: int) -> bytes:
     pytest.param(set_f32_v2(_B2, "distal[1].ixx", -1e-3), "distal[1].inertia", id="extra-not-psd"),
 ])
 def test_malformed_v2_blob(blob, needle: str) -> None:
-    with pytest.raises(BlobError) as info:
-        decode(blob)
-    assert type(info.value) is BlobError
-    assert needle in str(info.value), str(info.value)
-    if "invalid values" in str(info.value):
-        assert isinstance(info.value.__cause__, ValidationError)
+    assert_rejected(blob, needle)
 
 
 def test_every_v2_truncation_raises() -> None:
