@@ -263,14 +263,7 @@ def check_gains(robot: RobotModel, q: np.ndarray, law: ControlLaw | str, kp: np.
                 f"is {_round_down(kd_max)}, with this kd the largest stable kp is "
                 f"{_round_down(kp_max)}"),
                 radius, m_eff)
-    if law is ControlLaw.COMPUTED_TORQUE:
-        n = robot.nq
-        radius = spectral_radius(sampled_closed_loop(np.eye(n), np.zeros((n, n)), np.diag(kp),
-                                                     np.diag(kd), dt, delay_steps=delay_steps))
-    else:
-        radius = spectral_radius(sampled_closed_loop(robot.mass_matrix(q), np.diag(fric),
-                                                     np.diag(kp), np.diag(kd), dt,
-                                                     delay_steps=delay_steps))
+    radius = _coupled_radius(robot, q, law, kp, kd, dt, delay_steps)
     if radius >= STABILITY_RADIUS:
         return GainCheck(False, (
             f"{law.value} gains are unstable at {dt * 1e3:g} ms for the coupled arm (spectral "
@@ -281,6 +274,7 @@ def check_gains(robot: RobotModel, q: np.ndarray, law: ControlLaw | str, kp: np.
 
 def _coupled_radius(robot: RobotModel, q: np.ndarray, law: ControlLaw, kp: np.ndarray,
                     kd: np.ndarray, dt: float, delay_steps: int) -> float:
+    """Spectral radius of the sampled loop of the whole arm (computed torque: unit, uncoupled)."""
     n = robot.nq
     if law is ControlLaw.COMPUTED_TORQUE:
         m, f = np.eye(n), np.zeros((n, n))
