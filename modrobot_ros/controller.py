@@ -342,43 +342,24 @@ class _Workspace:
         self.index = np.concatenate([perm, perm + n]).astype(np.intp)
         self.q_in, self.dq_in = self._direct if self.identity else self._staged
 
-    def read_state(self, q: Sequence[float], dq: Sequence[float]) -> bool:
-        """Copy a joint state (any float sequences) into ``[q | dq]``, in the model's order.
+    def read_converted(self, q: Sequence[float], dq: Sequence[float]) -> bool:
+        """Copy a joint state that is not two float64 buffers of N into ``[q | dq]``.
+
+        Lists, other dtypes or shapes go through numpy (the step copies float64
+        buffers, a message's ``array.array`` or numpy arrays, through the
+        memoryviews ``q_in`` and ``dq_in`` itself), in the model's order.
 
         :return: False if ``q`` or ``dq`` does not have N entries.
         """
-        try:
-            # A buffer of N float64 (a message's array.array, a numpy array).
-            self.q_in[:] = q
-            self.dq_in[:] = dq
-        except (TypeError, ValueError):
-            # Lists, other dtypes or shapes: through numpy, as before issue 5.
-            q, dq = _vector(q), _vector(dq)
-            if q.shape != (self.n,) or dq.shape != (self.n,):
-                return False
-            self.raw[:self.n], self.raw[self.n:] = q, dq
-            self.raw.take(self.index, None, self.state)
-            return True
-        if not self.identity:
-            self.raw.take(self.index, None, self.state)
+        q, dq = _vector(q), _vector(dq)
+        if q.shape != (self.n,) or dq.shape != (self.n,):
+            return False
+        self.raw[:self.n], self.raw[self.n:] = q, dq
+        self.raw.take(self.index, None, self.state)
         return True
 
     def set_hold(self, q_hold: np.ndarray) -> None:
         self.hold[:self.n] = q_hold
-
-    def law(self) -> np.ndarray:
-        """The effort (unclipped) and the error into ``b``, from the reference and state there.
-
-        :return: the ``effort`` view of ``b``.
-        """
-        if self.computed_torque:
-            self.gain.dot(self.x, self.y)
-            np.add(pin.rnea(self.model, self.data, self.q, self.dq, self.v), self.friction_dq,
-                   self.effort)
-        else:
-            self.g_in[:] = pin.computeGeneralizedGravity(self.model, self.data, self.q)
-            self.gain.dot(self.x, self.y)
-        return self.effort
 
 
 class ControlOutput(NamedTuple):
@@ -711,14 +692,14 @@ class ControllerCore:
             self._permutation(names)
         try:
             # Float64 buffers (a message's array.array, numpy arrays) through
-            # memoryviews; anything else through read_state's numpy path.
+            # memoryviews; anything else through read_converted's numpy path.
             ws.q_in[:] = q
             ws.dq_in[:] = dq
             if not ws.identity:
                 ws.raw.take(ws.index, None, ws.state)
             read = self._perm is not None
         except (TypeError, ValueError):
-            read = self._perm is not None and ws.read_state(q, dq)
+            read = self._perm is not None and ws.read_converted(q, dq)
         if not read:
             self._disarm()
             self._last_q = None
@@ -731,11 +712,14 @@ class ControllerCore:
             # Arming (gain check, hold position), a time jump, or a q or dq
             # that may not be finite (one dot product tests both; overflow of
             # huge finite values also lands here): the rules one by one.
-            return self._step(stamp)
-        # Armed, finite, time running forward: the usual step. The reference
-        # and the law are _reference_into and _Workspace.law written out: the
-        # two calls (and a float() of the stamp) were about 0.3 µs of a 3.7 µs
-        # PD+g step (bench/control_step.py).
+            out = self._check_state(stamp)
+            if out is not None:
+                return out
+        # Armed, finite, time running forward: compute. The reference and the
+        # law are written out here: as two method calls (and a float() of the
+        # stamp) they were about 0.3 µs of a 3.7 µs PD+g step (bench/control_step.py).
+        self._last_q = ws.q  # a view: the workspace's q stays the latest finite one
+        self._last_stamp = stamp
         reference = self._reference
         if reference is None:
             t = 0.0
@@ -758,20 +742,24 @@ class ControllerCore:
         square = effort.dot(effort)
         if not square <= ws.clip_free:  # NaN fails this too
             if not (math.isfinite(square) or bool(np.isfinite(effort).all())):
-                return self._step(stamp)  # BAD_EFFORT, decided there
+                self._disarm()
+                return self._zero(State.HOLDING, Reason.BAD_EFFORT,
+                                  f"{self.law.value} gave a non-finite effort {effort.tolist()}; "
+                                  f"zero effort", q=ws.q, dq=ws.dq)
             effort.clip(ws.neg_limits, ws.limits, effort)
-        self._last_q = ws.q  # a view: the workspace's q stays the latest finite one
-        self._last_stamp = stamp
         # tuple.__new__ skips the named tuple's Python-level __new__ (0.15 µs
         # of a 0.3 µs construction); the fields are in ControlOutput's order.
         return _new_tuple(ControlOutput, (effort, self._state, self._message, ws.q_r, ws.dq_r,
                                           ws.error, t, ws.q, ws.dq, self._reason))
 
-    def _step(self, stamp: float) -> ControlOutput:
-        """:meth:`update` on a mapped joint state, checking each rule before it computes.
+    def _check_state(self, stamp: float) -> ControlOutput | None:
+        """The rules of a mapped joint state one by one, arming the controller if needed.
 
         The path of the first state of a model, of a time jump and of any
         non-finite value; it decides as the module docstring says.
+
+        :return: the output of a state the law must not be computed from, or
+            None when :meth:`update` may compute it (q and dq finite, armed).
         """
         stamp = float(stamp)
         ws = self._ws
@@ -801,34 +789,8 @@ class ControllerCore:
                              f"joint state velocities (={dq.tolist()}) are not finite; {action}",
                              q=q, dq=dq)
         if self._hold is None or not self._checked:
-            fault = self._arm(q, last - stamp if went_back else None)
-            if fault is not None:
-                return fault
-        t = self._reference_into(stamp)
-        effort = ws.law()
-        if not _all_finite(effort):
-            self._disarm()
-            return self._zero(State.HOLDING, Reason.BAD_EFFORT,
-                              f"{self.law.value} gave a non-finite effort {effort.tolist()}; "
-                              f"zero effort", q=q, dq=dq)
-        effort.clip(ws.neg_limits, ws.limits, effort)
-        return ControlOutput(effort, self._state, self._message, ws.q_r, ws.dq_r, ws.error, t,
-                             q, dq, self._reason)
-
-    def _reference_into(self, stamp: float) -> float:
-        """Write the reference at ``stamp`` into the workspace.
-
-        :return: the reference time, s (0 while holding).
-        """
-        reference = self._reference
-        if reference is None:
-            self._ws.reference_view[:] = self._ws.hold_view  # [q_hold | 0 | 0]
-            return 0.0
-        t = stamp - self._ref_start
-        reference.sample_into(t, self._ws.reference)
-        if t >= reference.duration:
-            self._set(State.TRACKING, Reason.FINISHED, "reference finished")
-        return t
+            return self._arm(q, last - stamp if went_back else None)
+        return None
 
     def _arm(self, q: np.ndarray, back: float | None) -> ControlOutput | None:
         """The first valid state of a model, or after a disarm: gain check, then hold at q.
