@@ -581,7 +581,7 @@ def pose_matrix(position: Sequence[float], quaternion_xyzw: Sequence[float], *,
 #: seeded with the current reference, which is usually close, so few restarts. The
 #: solve runs in the controller's single-threaded executor between control steps;
 #: this bounds it to 3 attempts of at most 100 iterations (bench/bench_ik.py: a
-#: seeded solve takes a median 0.4 ms; docs/PERFORMANCE.md).
+#: seeded solve takes a median 0.2 ms; docs/PERFORMANCE.md).
 POSE_GOAL_OPTIONS = IKOptions(tolerance=1e-6, restarts=2)
 
 
