@@ -87,3 +87,18 @@ def spin_until(executor: Executor, predicate: Callable[[], bool], timeout: float
             return predicate()
         executor.spin_once(timeout_sec=min(step, remaining))
     return True
+
+
+def call_service(executor: Executor, client, request, timeout: float):
+    """Call ``client``'s service once it is up, spinning ``executor`` until the answer comes.
+
+    :param executor: holds the client's node and the server's (in-process) node.
+    :param client: an rclpy client. :param request: its request message.
+    :param timeout: longest wait for the service, and then for the answer, s.
+    :return: the response (the test fails if the service or the answer does not come).
+    """
+    assert spin_until(executor, client.service_is_ready, timeout), \
+        f"no service {client.srv_name}"
+    future = client.call_async(request)
+    assert spin_until(executor, future.done, timeout), f"no answer from {client.srv_name}"
+    return future.result()

@@ -557,7 +557,7 @@ def test_sim_and_discovery_nodes_discover_the_two_arm_torso(ros_context) -> None
     from modrobot_ros.nodes.conversions import assembly_from_chain_msg
     from modrobot_ros.nodes.discovery import DiscoveryNode
     from modrobot_ros.nodes.sim import SimNode
-    from ros_helpers import spin_until
+    from ros_helpers import call_service, spin_until
 
     # The file lists the modules depth first already: its order is the bus order.
     expected = load_assembly(TWO_ARMS)
@@ -585,10 +585,9 @@ def test_sim_and_discovery_nodes_discover_the_two_arm_torso(ros_context) -> None
         assert [len(d.extra_outputs) for d in chains[-1].modules] == [1] + [0] * 6
         # UNPLUG_TAIL on a tree: the last module in bus order, the right arm's end.
         client = probe.create_client(SimCommand, "modrobot_sim/command")
-        assert spin_until(executor, client.service_is_ready, ROS_TIMEOUT)
-        future = client.call_async(SimCommand.Request(command=SimCommand.Request.UNPLUG_TAIL))
-        assert spin_until(executor, future.done, ROS_TIMEOUT)
-        assert future.result().success, future.result().message
+        response = call_service(executor, client, SimCommand.Request(
+            command=SimCommand.Request.UNPLUG_TAIL), ROS_TIMEOUT)
+        assert response.success, response.message
         assert spin_until(executor, lambda: len(chains[-1].modules) == 6, ROS_TIMEOUT), \
             statuses[-1].message
         assert [d.parent for d in chains[-1].modules] == [-1, 0, 1, 2, 0, 4]

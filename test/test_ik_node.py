@@ -26,7 +26,7 @@ from geometry_msgs.msg import Pose
 from rclpy.executors import SingleThreadedExecutor
 
 from reference_model import ReferenceArm
-from ros_helpers import spin_until
+from ros_helpers import call_service, spin_until
 
 from modrobot_msgs.msg import ModuleChain, ModuleDescriptor
 from modrobot_msgs.srv import SolveIK
@@ -76,10 +76,7 @@ class ModelHarness:
             "the model node did not synthesise the chain"
 
     def call(self, request: SolveIK.Request) -> SolveIK.Response:
-        assert spin_until(self.executor, self.client.service_is_ready, TIMEOUT), "no ~/solve_ik"
-        future = self.client.call_async(request)
-        assert spin_until(self.executor, future.done, TIMEOUT), "no answer from ~/solve_ik"
-        return future.result()
+        return call_service(self.executor, self.client, request, TIMEOUT)
 
     def close(self) -> None:
         self.executor.shutdown()
@@ -174,11 +171,8 @@ def test_move_to_pose_without_a_model_is_a_clear_reply(ros_context) -> None:
         executor.add_node(controller)
         executor.add_node(probe)
         client = probe.create_client(MoveToPose, "modrobot_controller/move_to_pose")
-        assert spin_until(executor, client.service_is_ready, TIMEOUT)
-        future = client.call_async(MoveToPose.Request(
-            pose=_pose((0.2, 0.0, 0.6), (0, 0, 0, 1)), duration=1.0))
-        assert spin_until(executor, future.done, TIMEOUT)
-        response = future.result()
+        response = call_service(executor, client, MoveToPose.Request(
+            pose=_pose((0.2, 0.0, 0.6), (0, 0, 0, 1)), duration=1.0), TIMEOUT)
         assert not response.success and response.message.startswith("no model")
     finally:
         executor.shutdown()

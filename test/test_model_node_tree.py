@@ -27,7 +27,7 @@ from modrobot_ros.library import load_assembly
 from modrobot_ros.nodes.common import LATCHED_QOS
 from modrobot_ros.nodes.model import ModelNode
 from reference_model import ReferenceArm
-from ros_helpers import spin_until
+from ros_helpers import call_service, spin_until
 
 TREE = Path(__file__).resolve().parent.parent / "config" / "assemblies" / "two_arm_torso.yaml"
 TIMEOUT = 20.0
@@ -76,10 +76,7 @@ class Harness:
                              asm.parent_connectors)
 
     def call(self, client, request):
-        assert spin_until(self.executor, client.service_is_ready, TIMEOUT), client.srv_name
-        future = client.call_async(request)
-        assert spin_until(self.executor, future.done, TIMEOUT), f"no answer from {client.srv_name}"
-        return future.result()
+        return call_service(self.executor, client, request, TIMEOUT)
 
     def close(self) -> None:
         self.executor.shutdown()
