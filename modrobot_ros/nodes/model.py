@@ -32,6 +32,9 @@ from modrobot_ros.model_service import ServedModel, build_served_model
 from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node
 from modrobot_ros.nodes.conversions import model_to_msg, pose_from_matrix
 
+#: The answer of every service before a chain was synthesised.
+NO_MODEL = "no model yet: no complete chain received"
+
 
 class ModelNode(Node):
     """ROS adapter: chain → synthesis → model, URDF and services."""
@@ -87,7 +90,7 @@ class ModelNode(Node):
     def _on_dynamics(self, request: ComputeDynamics.Request, response: ComputeDynamics.Response):
         served = self.served
         if served is None:
-            response.success, response.message = False, "no model yet: no complete chain received"
+            response.success, response.message = False, NO_MODEL
             return response
         try:
             result = served.dynamics(request.q, request.dq, request.ddq)
@@ -102,7 +105,7 @@ class ModelNode(Node):
     def _on_fk(self, request: ForwardKinematics.Request, response: ForwardKinematics.Response):
         served = self.served
         if served is None:
-            response.success, response.message = False, "no model yet: no complete chain received"
+            response.success, response.message = False, NO_MODEL
             return response
         try:
             flanges, frames, jacobian = served.kinematics(request.q)
@@ -118,11 +121,10 @@ class ModelNode(Node):
         response.jacobian = jacobian.reshape(-1).tolist()
         return response
 
-
     def _on_solve_ik(self, request: SolveIK.Request, response: SolveIK.Response):
         served = self.served
         if served is None:
-            response.success, response.message = False, "no model yet: no complete chain received"
+            response.success, response.message = False, NO_MODEL
             return response
         response.configuration_id = served.configuration_id
         response.joint_names = served.robot.joint_names
