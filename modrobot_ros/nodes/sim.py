@@ -186,12 +186,7 @@ class SimNode(Node):
                 # The modules changed and the set has not followed yet: its next
                 # frame does (sync), until then no module holds a command.
                 tau = np.zeros(self.sim.nq)
-            try:
-                self.sim.arm.step(tau, self.dt)
-            except ModRobotError as err:
-                self.get_logger().error(f"simulation step failed, resetting the arm: {err}")
-                self.sim.arm.reset()
-            self._steps += 1
+            self._advance(tau)
             q, dq = self.sim.arm.measure()
             effort = self.sim.arm.tau_applied.copy()
             self._sample = (q, dq, effort)
@@ -262,12 +257,7 @@ class SimNode(Node):
             tau = self._last_command
         else:
             tau = np.zeros(self.sim.nq)
-        try:
-            self.sim.arm.step(tau, self.dt)
-        except ModRobotError as err:
-            self.get_logger().error(f"simulation step failed, resetting the arm: {err}")
-            self.sim.arm.reset()
-        self._steps += 1
+        self._advance(tau)
         stamp = Time(nanoseconds=self._start_ns + int(round(self.sim.arm.time * 1e9))).to_msg()
         q, dq = self.sim.arm.measure()
         names = self.sim.joint_names
@@ -277,6 +267,15 @@ class SimNode(Node):
         self._true_pub.publish(JointState(header=_header(stamp), name=names,
                                           position=self.sim.arm.q.tolist(),
                                           velocity=self.sim.arm.dq.tolist(), effort=effort))
+
+    def _advance(self, tau: np.ndarray) -> None:
+        """Step the arm by one period with ``tau``; a step that fails resets the arm."""
+        try:
+            self.sim.arm.step(tau, self.dt)
+        except ModRobotError as err:
+            self.get_logger().error(f"simulation step failed, resetting the arm: {err}")
+            self.sim.arm.reset()
+        self._steps += 1
 
     # --- runtime changes ---------------------------------------------------
     def _on_sim_command(self, request: SimCommand.Request, response: SimCommand.Response):
