@@ -58,7 +58,7 @@ from typing import Sequence
 import numpy as np
 
 from modrobot_ros.assembly import Assembly
-from modrobot_ros.errors import ModelError
+from modrobot_ros.errors import ModelError, ValidationError
 from modrobot_ros.frames import inverse, rot_x, rot_z, trans_x, trans_z
 from modrobot_ros.records import JointParams, JointType, ModuleRecord, PartParams
 
@@ -167,6 +167,19 @@ class JointInfo:
     velocity_max: float
     effort_max: float
 
+    def __post_init__(self) -> None:
+        # The module's own joint record states the rules (finite, friction >= 0,
+        # min < max, velocity and effort > 0): a joint rebuilt from a message
+        # must pass them too.
+        if not isinstance(self.name, str) or not self.name:
+            raise ModelError(f"joint name (={self.name!r}) must be a non-empty string")
+        try:
+            JointParams(joint_type=self.joint_type, friction=self.friction,
+                        position_min=self.position_min, position_max=self.position_max,
+                        velocity_max=self.velocity_max, effort_max=self.effort_max)
+        except ValidationError as err:
+            raise ModelError(f"joint {self.name}: {err}") from err
+
 
 @dataclass(frozen=True, slots=True, eq=False)
 class Flange:
@@ -248,23 +261,71 @@ class DHModel:
                 raise ModelError(f"D-H row {j} is moved by joint {link.joint}; the model has "
                                  f"joints 0..{n - 1}")
         object.__setattr__(self, "links", links)
+        names = [j.name for j in self.joints]
+        if len(set(names)) != n:
+            raise ModelError(f"joint names {names} must be unique")
+        if len(self.module_uids) != n:
+            raise ModelError(f"{len(self.module_uids)} module uids for {n} joints")
         parents = tuple(self.parents) if self.parents else tuple(range(-1, n - 1))
         if len(parents) != n:
             raise ModelError(f"parents has {len(parents)} entries for {n} joints")
+        # The module tree and the rows must tell the same story: row k starts at
+        # the frame of module k's parent, an end row at the frame of its module.
+        for k, parent in enumerate(parents):
+            if not -1 <= parent < k or (k == 0) != (parent == -1):
+                raise ModelError(f"module {k} has parent {parent}; module 0 sits on the base "
+                                 f"(-1) and every other module on an earlier one")
+            if links[k].parent_frame != parent + 1:
+                raise ModelError(f"D-H row {k} starts at frame {links[k].parent_frame} but "
+                                 f"module {k}'s parent {parent} has frame {parent + 1}")
         object.__setattr__(self, "parents", parents)
         ends = tuple(self.end_connectors) if self.end_connectors else (
             ((n - 1, 0),) if len(links) == n + 1 else ())
         if len(ends) != len(links) - n:
             raise ModelError(f"{len(links) - n} end links but {len(ends)} end connectors")
+        for e, (module, _connector) in enumerate(ends):
+            if not 0 <= module < n or links[n + e].parent_frame != module + 1:
+                raise ModelError(f"end row {n + e} belongs to module {module} but starts at "
+                                 f"frame {links[n + e].parent_frame}")
         object.__setattr__(self, "end_connectors", ends)
+        # Row k is moved by the joint of module k's parent (none for module 0), an
+        # end row by the joint of its module; its type is that joint's.
+        movers = [parents[k] for k in range(n)] + [module for module, _ in ends]
+        for j, (link, mover) in enumerate(zip(links, movers)):
+            kind = FIXED if mover < 0 else self.joints[mover].joint_type.value
+            if link.joint != mover or link.joint_type != kind:
+                raise ModelError(f"D-H row {j} is moved by joint {link.joint} ({link.joint_type}); "
+                                 f"the module tree says joint {mover} ({kind})")
         if not self.flanges:
             object.__setattr__(self, "flanges", (Flange(
                 name=FLANGE, module=n - 1, frame=len(links), frame2flange=self.last2flange),))
+        self._check_flanges()
         children: list[list[int]] = [[] for _ in range(len(links) + 1)]
         for j, link in enumerate(links):
             children[link.parent_frame].append(j)
         object.__setattr__(self, "_child_links", tuple(tuple(c) for c in children))
         object.__setattr__(self, "_q_shape", (n,))
+
+    def _check_flanges(self) -> None:
+        """One flange per leaf module, on the end row of its connector 0, uniquely named."""
+        n = len(self.joints)
+        non_leaves = set(self.parents)
+        names, modules = set(), set()
+        for f in self.flanges:
+            if (f.module, 0) not in self.end_connectors:
+                raise ModelError(f"flange {f.name!r} is on module {f.module}, whose connector 0 "
+                                 f"has no end row")
+            if f.frame != n + self.end_connectors.index((f.module, 0)) + 1:
+                raise ModelError(f"flange {f.name!r} names frame {f.frame}, not the end of "
+                                 f"module {f.module}'s connector 0")
+            if f.module in non_leaves:
+                raise ModelError(f"flange {f.name!r} is on module {f.module}, which is not a "
+                                 f"leaf (a module hangs on it)")
+            if f.name in names or f.module in modules:
+                raise ModelError(f"flange {f.name!r} on module {f.module}: flange names and "
+                                 f"modules must be unique")
+            names.add(f.name)
+            modules.add(f.module)
 
     @property
     def nq(self) -> int:

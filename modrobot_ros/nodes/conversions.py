@@ -73,6 +73,8 @@ def assembly_from_chain_msg(msg: ModuleChain, *, world2base: np.ndarray | None =
     :raises AssemblyError: if a descriptor's uid is not its blob's, or the parents and
         connectors do not form a valid tree.
     """
+    if not msg.modules:
+        raise AssemblyError(f"configuration {msg.configuration_id!r}: the chain has no modules")
     records = []
     for i, d in enumerate(msg.modules):
         try:
@@ -159,7 +161,7 @@ def model_from_msg(msg: RobotModel) -> DHModel:
             raise ModelError(f"joint {name}: unknown joint type code {j.joint_type}")
         joints.append(JointInfo(name=name, joint_type=_JOINT_TYPES[j.joint_type],
                                 module_uid=int(msg.module_uids[k]) if k < len(msg.module_uids)
-                                else 0,
+                                else 0,  # DHModel refuses a short module_uids list
                                 friction=j.friction, position_min=j.position_min,
                                 position_max=j.position_max, velocity_max=j.velocity_max,
                                 effort_max=j.effort_max))
@@ -173,13 +175,15 @@ def model_from_msg(msg: RobotModel) -> DHModel:
                   *row.com, *row.inertia_com]
         if not np.all(np.isfinite(values)):
             raise ModelError(f"D-H row {i} has non-finite values")
+        if row.parent_frame < 0:
+            # DHModel reads a negative parent_frame as "unset, the row before"; a
+            # message always sets it.
+            raise ModelError(f"D-H row {i} starts at frame {row.parent_frame}; it must start at "
+                             f"an earlier frame (0..{i})")
         com = np.array(row.com, dtype=np.float64)
         inertia_com = inertia_from_six(row.inertia_com)
         _check_body(i, row.mass, inertia_com)
         inertia_origin = inertia_com + row.mass * (float(com @ com) * np.eye(3) - np.outer(com, com))
-        if not 0 <= row.parent_frame <= i:
-            raise ModelError(f"D-H row {i} starts at frame {row.parent_frame}; it must start at "
-                             f"an earlier frame (0..{i})")
         links.append(DHLink(a=row.a, alpha=row.alpha, p=row.p, n=row.n, gamma=row.gamma,
                             joint_type=_DH_TYPES[row.joint_type], joint=row.joint, phi=row.phi,
                             case="", mass=row.mass, com=_frozen(com),
@@ -192,25 +196,15 @@ def model_from_msg(msg: RobotModel) -> DHModel:
         raise ModelError("RobotModel world2base and gravity must be finite")
     parents = tuple(int(p) for p in msg.parents)
     end_connectors = tuple((int(m), int(c)) for m, c in zip(msg.end_modules, msg.end_connectors))
-    for k, parent in enumerate(parents):
-        if not -1 <= parent < k or (k == 0) != (parent == -1):
-            raise ModelError(f"module {k} has parent {parent}; module 0 sits on the base (-1) "
-                             f"and every other module on an earlier one")
-        if links[k].parent_frame != parent + 1:
-            raise ModelError(f"D-H row {k} starts at frame {links[k].parent_frame} but module "
-                             f"{k}'s parent {parent} has frame {parent + 1}")
-    for e, (module, _connector) in enumerate(end_connectors):
-        if not 0 <= module < n or links[n + e].parent_frame != module + 1:
-            raise ModelError(f"end row {n + e} belongs to module {module} but starts at frame "
-                             f"{links[n + e].parent_frame}")
     flanges = []
     for name, module in zip(msg.flange_names, msg.flange_modules):
-        if (int(module), 0) not in end_connectors:
-            raise ModelError(f"flange {name!r} is on module {module}, whose connector 0 has no "
-                             f"end row")
-        row = n + end_connectors.index((int(module), 0))
-        flanges.append(Flange(name=str(name), module=int(module), frame=row + 1,
-                              frame2flange=_frozen(rot_z(-links[row].phi))))
+        # The flange is the end of its leaf's connector-0 row; DHModel refuses it
+        # (frame -1) if there is no such row.
+        ends = [n + e for e, end in enumerate(end_connectors) if end == (int(module), 0)]
+        flanges.append(Flange(name=str(name), module=int(module),
+                              frame=ends[0] + 1 if ends else -1,
+                              frame2flange=_frozen(rot_z(-links[ends[0]].phi) if ends
+                                                   else np.eye(4))))
     return DHModel(links=tuple(links), joints=tuple(joints), world2base=_frozen(world2base),
                    last2flange=flanges[0].frame2flange, gravity=_frozen(gravity),
                    module_uids=tuple(int(u) for u in msg.module_uids), flanges=tuple(flanges),
