@@ -65,6 +65,7 @@ a success.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field, replace
 from typing import Sequence
 
@@ -94,6 +95,33 @@ CONSTRAINTS = ("pose", "position", "orientation")
 ROTATION_TOL = 1e-6
 
 
+
+def _float_array(value: object) -> np.ndarray | None:
+    """``value`` as a float64 array, or None if it is not numbers (strings, ragged lists)."""
+    try:
+        return np.array(value, dtype=np.float64)
+    except (TypeError, ValueError):
+        return None
+
+
+def _listed(value: object) -> object:
+    """``value`` as nested lists for a message (itself if it is not an array of numbers)."""
+    arr = _float_array(value)
+    return value if arr is None else arr.tolist()
+
+
+def _positive(value: object) -> bool:
+    """True for a finite number > 0 (not a bool or a string)."""
+    return (isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool)
+            and math.isfinite(value) and value > 0)
+
+
+def _count(value: object, minimum: int) -> bool:
+    """True for an integer (or an integral float) >= ``minimum``."""
+    if isinstance(value, bool) or not isinstance(value, (int, float, np.integer, np.floating)):
+        return False
+    return math.isfinite(value) and value == int(value) and value >= minimum
+
 @dataclass(frozen=True)
 class IKTarget:
     """What one frame of the model should reach (world frame).
@@ -115,20 +143,20 @@ class IKTarget:
             raise ModelError(f"the IK target of frame {self.frame!r} needs a position, an "
                              f"orientation or both")
         if self.position is not None:
-            p = np.array(self.position, dtype=np.float64)
-            if p.shape != (3,) or not np.all(np.isfinite(p)):
+            p = _float_array(self.position)
+            if p is None or p.shape != (3,) or not np.all(np.isfinite(p)):
                 raise ModelError(f"target position of frame {self.frame!r} "
                                  f"(={self.position!r}) must be 3 finite numbers")
             p.setflags(write=False)
             object.__setattr__(self, "position", p)
         if self.orientation is not None:
-            r = np.array(self.orientation, dtype=np.float64)
-            if (r.shape != (3, 3) or not np.all(np.isfinite(r))
+            r = _float_array(self.orientation)
+            if (r is None or r.shape != (3, 3) or not np.all(np.isfinite(r))
                     or np.max(np.abs(r.T @ r - np.eye(3))) > ROTATION_TOL
                     or np.linalg.det(r) < 0):
                 raise ModelError(f"target orientation of frame {self.frame!r} must be a 3x3 "
                                  f"rotation matrix (orthonormal within {ROTATION_TOL:g}, "
-                                 f"det +1), got {np.asarray(self.orientation).tolist()!r}")
+                                 f"det +1), got {_listed(self.orientation)!r}")
             r.setflags(write=False)
             object.__setattr__(self, "orientation", r)
 
@@ -142,7 +170,10 @@ class IKTarget:
         :param constrain: ``pose`` (both), ``position`` or ``orientation``.
         :raises ModelError: on a malformed transform or an unknown ``constrain``.
         """
-        t = np.asarray(world2frame, dtype=np.float64)
+        t = _float_array(world2frame)
+        if t is None:
+            raise ModelError(f"the pose of IK target {frame!r} must be a 4x4 array of numbers, "
+                             f"got {world2frame!r}")
         if t.shape != (4, 4):
             raise ModelError(f"the pose of IK target {frame!r} must be 4x4, got shape {t.shape}")
         if constrain not in CONSTRAINTS:
@@ -193,21 +224,18 @@ class IKOptions:
             raise ModelError(f"IK option method (={self.method!r}) must be one of {METHODS}")
         for name in ("tolerance", "length_scale"):
             value = getattr(self, name)
-            if not (np.isfinite(value) and value > 0):
-                raise ModelError(f"IK option {name} (={value}) must be finite and > 0")
-        if isinstance(self.max_iterations, bool) or int(self.max_iterations) != \
-                self.max_iterations or self.max_iterations < 1:
-            raise ModelError(f"IK option max_iterations (={self.max_iterations}) must be an "
-                             f"integer >= 1")
-        if isinstance(self.restarts, bool) or int(self.restarts) != self.restarts \
-                or self.restarts < 0:
-            raise ModelError(f"IK option restarts (={self.restarts}) must be an integer >= 0")
+            if not _positive(value):
+                raise ModelError(f"IK option {name} (={value!r}) must be finite and > 0")
+        for name, minimum in (("max_iterations", 1), ("restarts", 0), ("random_seed", 0)):
+            value = getattr(self, name)
+            if not _count(value, minimum):
+                raise ModelError(f"IK option {name} (={value!r}) must be an integer >= {minimum}")
         if self.method == "dls":
-            if not (np.isfinite(self.damping) and self.damping > 0):
+            if not _positive(self.damping):
                 raise ModelError(f"IK option damping (={self.damping}) must be finite and > 0 "
                                  f"for method 'dls'")
         else:
-            if not (np.isfinite(self.step_tolerance) and self.step_tolerance > 0):
+            if not _positive(self.step_tolerance):
                 raise ModelError(f"IK option step_tolerance (={self.step_tolerance}) must be "
                                  f"finite and > 0 for method 'thesis' (the thesis's eps)")
             if self.damping != 0 or self.respect_limits or self.restarts != 0:
@@ -559,9 +587,12 @@ def pose_matrix(position: Sequence[float], quaternion_xyzw: Sequence[float], *,
     :raises ModelError: on non-finite values or a quaternion whose norm is not 1
         within :data:`QUATERNION_NORM_TOL` (e.g. the all-zero quaternion).
     """
-    p = np.asarray(position, dtype=np.float64)
-    x, y, z, w = np.asarray(quaternion_xyzw, dtype=np.float64)
-    if p.shape != (3,) or not np.all(np.isfinite(p)) or not np.all(np.isfinite([x, y, z, w])):
+    p, quat = _float_array(position), _float_array(quaternion_xyzw)
+    if p is None or p.shape != (3,) or quat is None or quat.shape != (4,):
+        raise ModelError(f"{what}: position must be 3 numbers and the quaternion 4 (x, y, z, w), "
+                         f"got {position!r} and {quaternion_xyzw!r}")
+    x, y, z, w = quat
+    if not np.all(np.isfinite(p)) or not np.all(np.isfinite(quat)):
         raise ModelError(f"{what}: position and orientation must be finite")
     norm = float(np.sqrt(x * x + y * y + z * z + w * w))
     if abs(norm - 1.0) > QUATERNION_NORM_TOL:
