@@ -10,7 +10,7 @@ raises; there is no half-built model.
 from __future__ import annotations
 
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from typing import Sequence
 
 import numpy as np
@@ -81,11 +81,25 @@ class ServedModel:
         return solve_ik(self.robot, targets, seed=start, options=options)
 
 
+def serve_assembly(assembly: Assembly, *, configuration_id: str) -> ServedModel:
+    """Synthesise an assembly (chain or tree) into the model, Pinocchio model and URDF served.
+
+    :raises ModelError: if the synthesised model is not valid.
+    """
+    start = time.perf_counter()
+    robot = RobotModel(synthesize(assembly))
+    urdf = to_urdf(robot.dh)
+    return ServedModel(configuration_id=configuration_id, robot=robot, urdf=urdf,
+                       synthesis_ms=(time.perf_counter() - start) * 1e3)
+
+
 def build_served_model(blobs: Sequence[bytes], parents: Sequence[int], *, configuration_id: str,
                        world2base: np.ndarray | None = None,
                        gravity: np.ndarray | None = None,
                        parent_connectors: Sequence[int] | None = None) -> ServedModel:
-    """Decode, validate and synthesise one discovered configuration.
+    """Decode, validate and synthesise one configuration given as blobs (the benches' path;
+    the model node rebuilds the assembly from the chain message, which also checks each
+    descriptor's uid against its blob, and calls :func:`serve_assembly`).
 
     :param blobs: the modules' raw blobs, base first.
     :param parents: each module's parent index (-1 for the base).
@@ -105,7 +119,5 @@ def build_served_model(blobs: Sequence[bytes], parents: Sequence[int], *, config
         kwargs["gravity"] = gravity
     assembly = Assembly(modules=records, parents=tuple(parents),
                         parent_connectors=tuple(parent_connectors or ()), **kwargs)
-    robot = RobotModel(synthesize(assembly))
-    urdf = to_urdf(robot.dh)
-    return ServedModel(configuration_id=configuration_id, robot=robot, urdf=urdf,
-                       synthesis_ms=(time.perf_counter() - start) * 1e3)
+    served = serve_assembly(assembly, configuration_id=configuration_id)
+    return replace(served, synthesis_ms=(time.perf_counter() - start) * 1e3)

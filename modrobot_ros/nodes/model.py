@@ -28,9 +28,10 @@ from modrobot_msgs.srv import ComputeDynamics, ForwardKinematics, SolveIK
 from modrobot_ros.errors import ModRobotError
 from modrobot_ros.ik import make_options, make_targets, pose_matrix
 from modrobot_ros.library import parse_base
-from modrobot_ros.model_service import ServedModel, build_served_model
+from modrobot_ros.model_service import ServedModel, serve_assembly
 from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node
-from modrobot_ros.nodes.conversions import model_to_msg, pose_from_matrix
+from modrobot_ros.nodes.conversions import (assembly_from_chain_msg, model_to_msg,
+                                            pose_from_matrix)
 
 #: The answer of every service before a chain was synthesised.
 NO_MODEL = "no model yet: no complete chain received"
@@ -67,12 +68,9 @@ class ModelNode(Node):
         if self.served is not None and msg.configuration_id == self.served.configuration_id:
             return
         try:
-            served = build_served_model([bytes(m.blob) for m in msg.modules],
-                                        [int(m.parent) for m in msg.modules],
-                                        configuration_id=msg.configuration_id,
-                                        world2base=self.world2base, gravity=self.gravity,
-                                        parent_connectors=[int(m.parent_connector)
-                                                           for m in msg.modules])
+            assembly = assembly_from_chain_msg(msg, world2base=self.world2base,
+                                               gravity=self.gravity)
+            served = serve_assembly(assembly, configuration_id=msg.configuration_id)
         except ModRobotError as err:
             # Keep no model rather than a stale one: the old chain is gone.
             self.served = None
