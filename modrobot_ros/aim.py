@@ -321,14 +321,16 @@ class Aim:
         last = rows[-1]
         if all(isinstance(c, str) and c.startswith("J_") for c in last if c != 0):
             joint_row, rows = [c for c in last if c != 0], rows[:-1]
-        width = len(rows[0]) - 1
+        # The width most rows have, so that the one row that differs is the one named.
+        lengths = [len(r) for r in rows]
+        width = max(set(lengths), key=lambda n: (lengths.count(n), -lengths.index(n))) - 1
         if width < 1:
             raise AssemblyError(f"{where}: a row needs at least one connector cell and a type")
         types, cells = [], []
         for i, row in enumerate(rows):
             if len(row) != width + 1:
                 raise AssemblyError(f"{where}: row v{i} has {len(row)} entries, expected "
-                                    f"{width} connector cells and a type")
+                                    f"{width} connector cells and a type, as the other rows")
             if not isinstance(row[-1], str):
                 raise AssemblyError(f"{where}: row v{i} must end with its module type, got "
                                     f"{row[-1]!r}")
