@@ -14,9 +14,13 @@ public API only the project's ModRobotError family), or a safe state; never a cr
   ``~/move_to_pose``), ``modrobot_inspect --ik`` and ``modrobot_aim2assembly``;
 * ``RobotModel`` messages (``conversions.model_from_msg``).
 
-Tests marked ``xfail(strict=True)`` pin bugs found by this audit; each reason says
-exactly what goes wrong. They start failing (XPASS) once the bug is fixed: then drop
-the mark.
+The audit found bugs that these tests pinned as strict xfails until they were fixed:
+a NaN joint limit in a RobotModel message crashed modrobot_controller (JointInfo now
+checks its limits as JointParams does); model_from_msg accepted flanges on non-leaves,
+repeated flanges and rows inconsistent with the module tree (DHModel checks them); the
+model node ignored a descriptor uid that disagreed with its blob (it now rebuilds the
+assembly with ``assembly_from_chain_msg``); IK options, targets and poses of the wrong
+type raised bare ValueError/TypeError; an AIM row of the wrong length blamed the next row.
 """
 
 from __future__ import annotations
@@ -205,16 +209,17 @@ BROKEN_TREES = [
      "both hang on output connector 0 of module 0"),
     ("base module on connector 1", lambda b, p, c, u: c.__setitem__(0, 1), AssemblyError,
      "its parent connector must be 0"),
-    ("duplicate module", lambda b, p, c, u: b.__setitem__(2, b[1]), AssemblyError,
-     "share uid"),
+    # The same module twice: its blob and its descriptor uid.
+    ("duplicate module", lambda b, p, c, u: (b.__setitem__(2, b[1]), u.__setitem__(2, u[1])),
+     AssemblyError, "share uid"),
 ]
 
 
 @pytest.mark.parametrize("case, edit, error, message", BROKEN_TREES,
                          ids=[c[0] for c in BROKEN_TREES])
 def test_build_served_model_refuses_a_broken_tree(case, edit, error, message) -> None:
-    _, blobs, parents, connectors = _tree_parts()
-    edit(blobs, parents, connectors, None)
+    asm, blobs, parents, connectors = _tree_parts()
+    edit(blobs, parents, connectors, [m.uid for m in asm.modules])
     with pytest.raises(error, match=message):
         build_served_model(blobs, parents, configuration_id="bad",
                            parent_connectors=connectors)
@@ -347,12 +352,6 @@ def test_model_node_withdraws_the_model_on_every_broken_tree_and_recovers(model_
     assert response.success and list(response.flange_names) == ["flange_4", "flange_7"]
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "ModelNode._on_chain (build_served_model) never compares a ModuleDescriptor's uid with "
-    "the uid in its blob: a ModuleChain whose descriptor 2 says uid 0x1234 while its blob "
-    "holds another uid is synthesised and served (model module_uids from the blobs), whereas "
-    "conversions.assembly_from_chain_msg, the documented rebuild of a chain message, refuses "
-    "the same message with AssemblyError 'names uid ... but its blob holds ...'"))
 def test_model_node_refuses_a_uid_mismatch(model_harness) -> None:
     h = model_harness
     h.serve_valid("good")
@@ -707,12 +706,6 @@ def test_thesis_eps_must_be_positive(eps) -> None:
             make_options(method="thesis", step_tolerance=eps)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "IKOptions.__post_init__ tests max_iterations and restarts with int(value): "
-    "IKOptions(max_iterations=float('nan')) raises a bare ValueError ('cannot convert float "
-    "NaN to integer'), max_iterations=float('inf') an OverflowError, max_iterations='ten' a "
-    "ValueError, instead of ModelError 'IK option max_iterations (=...) must be an integer "
-    ">= 1'; restarts=float('nan') likewise"))
 @pytest.mark.parametrize("field, value", [("max_iterations", NAN), ("max_iterations", INF),
                                           ("max_iterations", "ten"), ("restarts", NAN)])
 def test_ik_options_non_integer_counts_are_model_errors(field, value) -> None:
@@ -720,18 +713,11 @@ def test_ik_options_non_integer_counts_are_model_errors(field, value) -> None:
         IKOptions(**{field: value})
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "IKOptions(tolerance='1e-6') (a string, as YAML 1.1 reads 1e-6) raises TypeError from "
-    "np.isfinite instead of ModelError naming tolerance"))
 def test_ik_options_string_tolerance_is_a_model_error() -> None:
     with pytest.raises(ModelError, match="tolerance"):
         IKOptions(tolerance="1e-6")
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "IKTarget(position='abc') and IKTarget(position=[[1, 2], [3]]) raise numpy's ValueError "
-    "('could not convert string to float' / 'inhomogeneous shape') from np.array(..., "
-    "float64) before the ModelError check; IKTarget.from_pose('abc') likewise"))
 @pytest.mark.parametrize("make", [
     lambda: IKTarget(position="abc", frame="flange_4"),
     lambda: IKTarget(position=[[1, 2], [3]], frame="flange_4"),
@@ -743,9 +729,6 @@ def test_ik_target_non_numeric_is_a_model_error(make) -> None:
         make()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "pose_matrix([0, 0, 0], [0, 0, 1]) (a 3-element quaternion) raises a bare ValueError "
-    "'not enough values to unpack (expected 4, got 3)' instead of ModelError naming the pose"))
 def test_pose_matrix_wrong_quaternion_length_is_a_model_error() -> None:
     with pytest.raises(ModelError, match="pose"):
         pose_matrix([0, 0, 0], [0, 0, 1])
@@ -829,12 +812,6 @@ def test_inspect_ik_missing_targets_file_exit_2(tmp_path) -> None:
     assert run.returncode == 2 and "No such file or directory" in run.stderr
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "modrobot_inspect --ik with 'options: {max_iterations: .nan}' (or .inf, or 'ten', or "
-    "'restarts: .nan') dies with a traceback and exit 1 (the exit status that means 'IK not "
-    "solved'): load_ik_problems catches only TypeError and ModelError around "
-    "IKOptions(**options), and IKOptions.__post_init__'s int(value) raises ValueError / "
-    "OverflowError"))
 @pytest.mark.parametrize("option", ["max_iterations: .nan", "max_iterations: .inf",
                                     "max_iterations: ten", "restarts: .nan"])
 def test_inspect_ik_non_integer_iteration_options_exit_2(tmp_path, option) -> None:
@@ -845,11 +822,6 @@ def test_inspect_ik_non_integer_iteration_options_exit_2(tmp_path, option) -> No
     assert option.split(":")[0] in run.stderr
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "modrobot_inspect --ik with 'options: {random_seed: -1}' exits 2 with the bare numpy "
-    "message \"problem 'target 0': expected non-negative integer\", which does not name the "
-    "option random_seed (IKOptions never validates random_seed; numpy refuses it at solve "
-    "time)"))
 def test_inspect_ik_negative_random_seed_names_the_option(tmp_path) -> None:
     path = tmp_path / "targets.yaml"
     path.write_text(f"options: {{random_seed: -1}}\ntargets: [{GOOD_TARGET}]\n",
@@ -887,7 +859,7 @@ def _aim_variants() -> list[tuple[str, str, str]]:
          "is declared J_r3, but its ports and modules make it J_p1"),
         ("row of the wrong length",
          yaml.safe_dump({"aim": [good["aim"][0][:-1] + [0, "L_p1"]] + good["aim"][1:]}),
-         "has 8 entries, expected 8 connector cells and a type"),
+         "row v0 has 9 entries, expected 7 connector cells and a type"),
     ]
 
 
@@ -904,11 +876,6 @@ def test_aim2assembly_malformed_aim_exit_2(tmp_path, case, text, message) -> Non
     assert "Traceback" not in run.stderr and not out.exists()
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "Aim parsing takes the matrix width from row v0: when row v0 has one cell too many (9 "
-    "entries instead of 8), modrobot_aim2assembly blames the correct row v1 with the "
-    "self-contradictory 'row v1 has 8 entries, expected 8 connector cells and a type' "
-    "instead of naming row v0"))
 def test_aim2assembly_names_the_row_that_is_too_long(tmp_path) -> None:
     import yaml
 
@@ -1005,11 +972,6 @@ def test_model_from_msg_refuses_malformed_trees(case, edit, message) -> None:
     assert message in str(info.value), str(info.value)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "model_from_msg accepts a flange on a non-leaf module: on a hub whose only child hangs on "
-    "connector 1 (connector 0 free, so it has an end row), flange_modules=[0] (or [1, 0]) is "
-    "rebuilt into a DHModel and a RobotModel with a flange on the hub, contrary to "
-    "docs/trees.md (only leaves have flanges)"))
 @pytest.mark.parametrize("names, modules", [(["flange_1"], [0]), (["flange_2", "flange_1"],
                                                                    [1, 0])])
 def test_model_from_msg_refuses_a_flange_on_a_non_leaf(names, modules) -> None:
@@ -1021,10 +983,6 @@ def test_model_from_msg_refuses_a_flange_on_a_non_leaf(names, modules) -> None:
         model_from_msg(msg)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "model_from_msg accepts flanges that are not one per leaf: two flanges named 'flange_4' "
-    "(RobotModel then has two frames of one name), or flange_modules [3, 3] (the leaf module 6 "
-    "loses its flange and module 3 has two)"))
 @pytest.mark.parametrize("names, modules", [(["flange_4", "flange_4"], [3, 6]),
                                             (["flange_4", "flange_7"], [3, 3])])
 def test_model_from_msg_refuses_repeated_flanges(names, modules) -> None:
@@ -1036,12 +994,6 @@ def test_model_from_msg_refuses_repeated_flanges(names, modules) -> None:
         model_from_msg(msg)
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "model_from_msg checks only the D-H rows, world2base and gravity for finiteness: a joint "
-    "with position_min=NaN, friction=NaN, friction=-1 or position_min > position_max is "
-    "rebuilt into a DHModel and a RobotModel (NaN/contradictory limits, so the controller's "
-    "limit checks compare against NaN), contrary to its docstring ('ModelError if the "
-    "message is inconsistent (... non-finite values)')"))
 @pytest.mark.parametrize("field, value", [("position_min", NAN), ("friction", NAN),
                                           ("friction", -1.0), ("position_min", 10.0)])
 def test_model_from_msg_refuses_bad_joint_fields(field, value) -> None:
@@ -1053,10 +1005,6 @@ def test_model_from_msg_refuses_bad_joint_fields(field, value) -> None:
         RobotModel(model_from_msg(msg))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "a RobotModel message with joints[1].velocity_max = NaN passes model_from_msg, and "
-    "RobotModel(...) then raises Pinocchio's bare ValueError 'Some components of "
-    "min_velocity are greater than max_velocity' instead of a ModelError"))
 def test_model_from_msg_nan_velocity_limit_is_a_model_error() -> None:
     from modrobot_ros.nodes.conversions import model_from_msg
 
@@ -1066,11 +1014,6 @@ def test_model_from_msg_nan_velocity_limit_is_a_model_error() -> None:
         RobotModel(model_from_msg(msg))
 
 
-@pytest.mark.xfail(strict=True, reason=(
-    "modrobot_controller dies on a RobotModel message with a NaN velocity limit: "
-    "ControllerNode._on_model catches ModRobotError and RuntimeError only, and "
-    "RobotModel(model_from_msg(msg)) raises Pinocchio's ValueError, which escapes the "
-    "subscription callback and out of executor.spin_once (the node's spin, i.e. the process)"))
 def test_controller_survives_a_model_with_a_nan_velocity_limit(ros_context) -> None:
     import rclpy
     from rclpy.executors import SingleThreadedExecutor
