@@ -150,6 +150,16 @@ _TREE_KEYS = {"type", "uid", "name", "parent", "connector"}
 def load_assembly(path: str | os.PathLike[str]) -> Assembly:
     """Read an assembly file and its library into an :class:`Assembly`.
 
+    See :func:`load_assembly_and_library` for the file format and errors.
+    """
+    return load_assembly_and_library(path)[0]
+
+
+def load_assembly_and_library(path: str | os.PathLike[str]
+                              ) -> tuple[Assembly, dict[str, Mapping[str, Any]]]:
+    """Read an assembly file: the :class:`Assembly` and the module library it uses
+    (type name → entry; the simulator plugs further modules from it).
+
     A serial arm is given as ``chain: [b, a, ...]``; a tree as ``modules:``, a
     list in bus order (parents before children) whose entries are
     ``{type, uid?, name?, parent?, connector?}``: ``parent`` names an earlier
@@ -214,23 +224,11 @@ def load_assembly(path: str | os.PathLike[str]) -> Assembly:
     except (TypeError, ValueError) as err:
         raise AssemblyError(f"gravity (={gravity!r}) must be three numbers") from err
     try:
-        return Assembly.tree(records, parents, connectors, world2base=parse_base(data.get("base")),
-                             gravity=gravity_arr)
+        assembly = Assembly.tree(records, parents, connectors,
+                                 world2base=parse_base(data.get("base")), gravity=gravity_arr)
     except AssemblyError as err:
         raise AssemblyError(f"{where}: {err}") from err
-
-
-def assembly_library(path: str | os.PathLike[str]) -> dict[str, Mapping[str, Any]]:
-    """The module library an assembly file uses (its file, list of files or inline mapping).
-
-    :raises AssemblyError: if the file or a library is missing or malformed.
-    """
-    path = Path(path)
-    where = f"assembly file {str(path)!r}"
-    data = read_yaml(path, "assembly")
-    if not isinstance(data, Mapping) or "library" not in data:
-        raise AssemblyError(f"{where} has no 'library:' entry")
-    return _assembly_library(data["library"], path, where)
+    return assembly, library
 
 
 def _assembly_library(spec: Any, path: Path, where: str) -> dict[str, Mapping[str, Any]]:

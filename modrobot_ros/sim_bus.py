@@ -32,7 +32,7 @@ from modrobot_ros import codec
 from modrobot_ros.assembly import Assembly
 from modrobot_ros.discovery import Announcement, bus_order
 from modrobot_ros.errors import AssemblyError
-from modrobot_ros.library import assembly_library, derived_uid, load_assembly, make_record
+from modrobot_ros.library import derived_uid, load_assembly_and_library, make_record
 from modrobot_ros.model import RobotModel
 from modrobot_ros.records import ModuleRecord
 from modrobot_ros.simulation import SimulatedArm
@@ -93,8 +93,8 @@ class SimBus:
 
         :param options: keyword arguments of :class:`SimBus` (``simulate_arm``, arm options).
         """
-        assembly = load_assembly(path)
-        return cls(assembly, library=assembly_library(path), **options)
+        assembly, library = load_assembly_and_library(path)
+        return cls(assembly, library=library, **options)
 
     @property
     def nq(self) -> int:

@@ -1,4 +1,4 @@
-"""Where the installed YAML files live (config/); see library.assembly_library for an
+"""Where the installed YAML files live (config/); see library.load_assembly_and_library for an
 assembly file's module library."""
 
 from __future__ import annotations
