@@ -43,12 +43,12 @@ from typing import Sequence
 
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import ExternalShutdownException, SingleThreadedExecutor
+from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 
-from modrobot_ros.errors import ModRobotError
 from modrobot_ros.nodes.can_bridge import CanBridgeNode
+from modrobot_ros.nodes.common import run_node
 from modrobot_ros.nodes.discovery import DiscoveryNode
 from modrobot_ros.nodes.sim import SimNode
 
@@ -100,28 +100,11 @@ def main(argv: Sequence[str] | None = None) -> int:
                         help="virtual CAN channel name (default modrobot-can-<pid>)")
     options = parser.parse_args(ros_args[1:])
     channel = options.channel or f"modrobot-can-{os.getpid()}"
-    rclpy.init(args=args)
-    nodes: list[Node] = []
-    failed = False
-    executor = SingleThreadedExecutor()
-    try:
-        nodes = create_stack(channel=channel)
-        for node in nodes:
-            executor.add_node(node)
-        executor.spin()
-    except (KeyboardInterrupt, ExternalShutdownException):
-        pass
-    except (ModRobotError, ValueError) as err:
-        # A bad parameter or file at start-up: one clear line, not a traceback.
-        rclpy.logging.get_logger(PROG).fatal(f"cannot start: {err}")
-        failed = True
-    finally:
-        executor.shutdown()
-        for node in reversed(nodes):
-            node.destroy_node()
-        rclpy.try_shutdown()
-    return 2 if failed else 0
-
+    # One process, one executor for the three nodes (python-can's virtual bus
+    # only reaches buses of the same process); exits 2 on a bad start-up.
+    run_node(lambda: create_stack(channel=channel), args, name=PROG,
+             executor=SingleThreadedExecutor)
+    return 0
 
 if __name__ == "__main__":
     sys.exit(main())

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import sys
-from typing import Any, Callable
+from typing import Any, Callable, Sequence
 
 import rclpy
 from rcl_interfaces.msg import ParameterDescriptor
@@ -28,22 +28,30 @@ def declare(node: Node, name: str, default: Any, description: str, *,
     return node.get_parameter(name).value
 
 
-def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, name: str,
-             executor: Callable[[], Any] | None = None) -> None:
+def run_node(factory: Callable[[], Node | Sequence[Node]], args: list[str] | None = None, *,
+             name: str, executor: Callable[[], Any] | None = None) -> None:
     """The Jazzy ``main()`` of every node: init, spin, shut down on Ctrl-C or external shutdown.
 
-    :param factory: builds the node (after ``rclpy.init``).
+    :param factory: builds the node, or several nodes spun by one executor (after
+        ``rclpy.init``).
     :param args: command-line arguments for ``rclpy.init`` (``--ros-args ...``).
-    :param name: the node's name, for the start-up error log.
+    :param name: the node's (or program's) name, for the start-up error log.
     :param executor: builds the executor to spin with; default rclpy's global
         single-threaded executor.
     """
     rclpy.init(args=args)
-    node = None
+    nodes: list[Node] = []
     failed = False
+    spinner = None
     try:
-        node = factory()
-        rclpy.spin(node, executor=None if executor is None else executor())
+        made = factory()
+        nodes = [made] if isinstance(made, Node) else list(made)
+        # What rclpy.spin() does, for any number of nodes.
+        spinner = rclpy.get_global_executor() if executor is None else executor()
+        for node in nodes:
+            spinner.add_node(node)
+        while spinner.context.ok():
+            spinner.spin_once()
     except (KeyboardInterrupt, ExternalShutdownException):
         pass
     except (ModRobotError, ValueError) as err:
@@ -51,7 +59,9 @@ def run_node(factory: Callable[[], Node], args: list[str] | None = None, *, name
         rclpy.logging.get_logger(name).fatal(f"cannot start: {err}")
         failed = True
     finally:
-        if node is not None:
+        for node in reversed(nodes):
+            if spinner is not None:
+                spinner.remove_node(node)
             node.destroy_node()
         rclpy.try_shutdown()
     if failed:
