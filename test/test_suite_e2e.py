@@ -41,7 +41,11 @@ from ros_helpers import domain_id_for
 
 PAPER = "config/assemblies/paper_babac.yaml"
 Q_FINAL = [0.2, 0.4, 0.6, 0.8, 0.1]
-RECORD = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
+#: The probe records 1 kHz streams; on a machine shared with other test runs its
+#: executor can be starved for seconds, and a KEEP_LAST queue then drops the oldest
+#: samples (the likely cause of one run with 674 of ~2000 samples left, while six
+#: test runs shared the 2 cores). 20 s of backlog.
+RECORD = QoSProfile(depth=20000, reliability=ReliabilityPolicy.RELIABLE,
                     history=HistoryPolicy.KEEP_LAST)
 
 pytestmark = pytest.mark.timeout(180)
