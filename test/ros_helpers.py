@@ -102,3 +102,79 @@ def call_service(executor: Executor, client, request, timeout: float):
     future = client.call_async(request)
     assert spin_until(executor, future.done, timeout), f"no answer from {client.srv_name}"
     return future.result()
+
+
+class ModelNodeHarness:
+    """The real ModelNode in-process, with a probe node that publishes chains and records
+    what the model node publishes (``models``, ``urdf``).
+
+    :param context: an initialised rclpy context (the ``ros_context`` fixture).
+    :param probe_name: name of the probe node.
+    :param timeout: longest wait of :meth:`call`, s.
+    """
+
+    def __init__(self, context: Context, probe_name: str = "model_probe",
+                 timeout: float = 20.0) -> None:
+        from rclpy.executors import SingleThreadedExecutor
+        from std_msgs.msg import String
+
+        from modrobot_msgs.msg import ModuleChain
+        from modrobot_msgs.msg import RobotModel as RobotModelMsg
+        from modrobot_ros.nodes.common import LATCHED_QOS
+        from modrobot_ros.nodes.model import ModelNode
+
+        self.timeout = timeout
+        self.executor = SingleThreadedExecutor(context=context)
+        self.node = ModelNode(context=context)
+        self.probe = rclpy.create_node(probe_name, context=context)
+        self.models: list = []
+        self.urdf: list[str] = []
+        self.chain_pub = self.probe.create_publisher(ModuleChain, "modrobot/chain", LATCHED_QOS)
+        self.probe.create_subscription(RobotModelMsg, "modrobot/model", self.models.append,
+                                       LATCHED_QOS)
+        self.probe.create_subscription(String, "robot_description",
+                                       lambda m: self.urdf.append(m.data), LATCHED_QOS)
+        self.executor.add_node(self.node)
+        self.executor.add_node(self.probe)
+
+    def client(self, srv_type, name: str):
+        """A client of the model node's service ``modrobot_model/<name>``."""
+        return self.probe.create_client(srv_type, f"modrobot_model/{name}")
+
+    def call(self, client, request):
+        return call_service(self.executor, client, request, self.timeout)
+
+    @staticmethod
+    def chain_message(assembly, configuration_id: str, *, blobs=None, parents=None,
+                  connectors=None, uids=None):
+        """The ModuleChain discovery would publish for ``assembly``; any of the lists may
+        replace the assembly's own (to inject faults)."""
+        from modrobot_msgs.msg import ModuleChain, ModuleDescriptor
+        from modrobot_ros import codec
+
+        blobs = [codec.encode(m) for m in assembly.modules] if blobs is None else blobs
+        parents = list(assembly.parents) if parents is None else parents
+        connectors = list(assembly.parent_connectors) if connectors is None else connectors
+        uids = [m.uid for m in assembly.modules] if uids is None else uids
+        msg = ModuleChain(configuration_id=configuration_id, source="topics")
+        for m, blob, parent, connector, uid in zip(assembly.modules, blobs, parents, connectors,
+                                                    uids):
+            msg.modules.append(ModuleDescriptor(uid=uid, type_name=m.type_name, parent=parent,
+                                                parent_connector=connector, blob=blob))
+        return msg
+
+    def serve(self, assembly, configuration_id: str) -> None:
+        """Publish ``assembly``'s chain and wait until the node serves it (model and URDF)."""
+        before = len(self.models), len(self.urdf)
+        self.chain_pub.publish(self.chain_message(assembly, configuration_id))
+        assert spin_until(self.executor, lambda: len(self.models) > before[0]
+                          and len(self.urdf) > before[1]
+                          and self.models[-1].configuration_id == configuration_id,
+                          self.timeout), f"the model node did not serve {configuration_id}"
+        assert self.node.served is not None
+        assert self.node.served.configuration_id == configuration_id
+
+    def close(self) -> None:
+        self.executor.shutdown()
+        self.probe.destroy_node()
+        self.node.destroy_node()

@@ -49,6 +49,7 @@ from modrobot_ros.model_service import build_served_model
 from modrobot_ros.sim_bus import SimBus
 from modrobot_ros.synthesis import synthesize
 from random_modules import random_module, random_part
+from ros_helpers import ModelNodeHarness, spin_until
 
 ROOT = Path(__file__).resolve().parent.parent
 TREE = ROOT / "config" / "assemblies" / "two_arm_torso.yaml"
@@ -227,32 +228,16 @@ def test_build_served_model_refuses_a_broken_tree(case, edit, error, message) ->
 
 # --- the real ModelNode -------------------------------------------------------------
 
-class ModelHarness:
+class ModelHarness(ModelNodeHarness):
+    """The shared in-process ModelNode harness, plus what the node logs as errors and
+    chain messages of the two-arm torso with a fault injected by ``edit``."""
+
     def __init__(self, context) -> None:
-        import rclpy
-        from rclpy.executors import SingleThreadedExecutor
-        from std_msgs.msg import String
-
-        from modrobot_msgs.msg import ModuleChain
-        from modrobot_msgs.msg import RobotModel as RobotModelMsg
         from modrobot_msgs.srv import ForwardKinematics, SolveIK
-        from modrobot_ros.nodes.common import LATCHED_QOS
-        from modrobot_ros.nodes.model import ModelNode
 
-        self.executor = SingleThreadedExecutor(context=context)
-        self.node = ModelNode(context=context)
-        self.probe = rclpy.create_node("bad_tree_probe", context=context)
-        self.models: list = []
-        self.urdf: list[str] = []
-        self.chain_pub = self.probe.create_publisher(ModuleChain, "modrobot/chain", LATCHED_QOS)
-        self.probe.create_subscription(RobotModelMsg, "modrobot/model", self.models.append,
-                                       LATCHED_QOS)
-        self.probe.create_subscription(String, "robot_description",
-                                       lambda m: self.urdf.append(m.data), LATCHED_QOS)
-        self.fk = self.probe.create_client(ForwardKinematics, "modrobot_model/forward_kinematics")
-        self.ik = self.probe.create_client(SolveIK, "modrobot_model/solve_ik")
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
+        super().__init__(context, "bad_tree_probe", TIMEOUT)
+        self.fk = self.client(ForwardKinematics, "forward_kinematics")
+        self.ik = self.client(SolveIK, "solve_ik")
         self.errors: list[str] = []
         logger = self.node.get_logger()
         original = logger.error
@@ -263,45 +248,20 @@ class ModelHarness:
         logger.error = capture  # the node's own logger object: see what it reports
 
     def chain_msg(self, configuration_id: str, edit=None):
-        from modrobot_msgs.msg import ModuleChain, ModuleDescriptor
-
         asm, blobs, parents, connectors = _tree_parts()
         uids = [m.uid for m in asm.modules]
         if edit is not None:
             edit(blobs, parents, connectors, uids)
-        msg = ModuleChain(configuration_id=configuration_id, source="topics")
-        for m, blob, parent, connector, uid in zip(asm.modules, blobs, parents, connectors,
-                                                    uids):
-            msg.modules.append(ModuleDescriptor(uid=uid, type_name=m.type_name, parent=parent,
-                                                parent_connector=connector, blob=blob))
-        return msg
+        return self.chain_message(asm, configuration_id, blobs=blobs, parents=parents,
+                                  connectors=connectors, uids=uids)
 
     def publish(self, msg) -> None:
         self.chain_pub.publish(msg)
 
     def serve_valid(self, configuration_id: str) -> None:
-        before = len(self.models), len(self.urdf)
-        self.publish(self.chain_msg(configuration_id))
-        assert spin_until(self.executor, lambda: len(self.models) > before[0] and
-                          len(self.urdf) > before[1] and
-                          self.models[-1].configuration_id == configuration_id, TIMEOUT), \
-            f"the model node did not serve {configuration_id}"
-        assert self.node.served is not None
-        assert self.node.served.configuration_id == configuration_id
-
-    def call(self, client, request):
-        assert spin_until(self.executor, client.service_is_ready, TIMEOUT), client.srv_name
-        future = client.call_async(request)
-        assert spin_until(self.executor, future.done, TIMEOUT), f"no answer from {client.srv_name}"
-        return future.result()
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.probe.destroy_node()
-        self.node.destroy_node()
+        self.serve(_tree_parts()[0], configuration_id)
 
 
-from ros_helpers import spin_until  # noqa: E402  (after the core imports, as elsewhere)
 
 
 @pytest.fixture

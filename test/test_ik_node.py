@@ -26,16 +26,13 @@ from geometry_msgs.msg import Pose
 from rclpy.executors import SingleThreadedExecutor
 
 from reference_model import ReferenceArm
-from ros_helpers import call_service, spin_until
+from ros_helpers import ModelNodeHarness, call_service
 
-from modrobot_msgs.msg import ModuleChain, ModuleDescriptor
 from modrobot_msgs.srv import SolveIK
 from modrobot_ros import codec
 from modrobot_ros.assembly import Assembly
 from modrobot_ros.library import load_assembly
-from modrobot_ros.nodes.common import LATCHED_QOS
 from modrobot_ros.nodes.conversions import pose_from_matrix
-from modrobot_ros.nodes.model import ModelNode
 
 PAPER = Path(__file__).resolve().parent.parent / "config" / "assemblies" / "paper_babac.yaml"
 #: Longest wait for discovery plus an answer, s (loopback; margin for a loaded machine).
@@ -56,32 +53,17 @@ def rotation_angle(r1: np.ndarray, r2: np.ndarray) -> float:
     return float(np.arctan2(s, (np.trace(r) - 1) / 2))
 
 
-class ModelHarness:
+class ModelHarness(ModelNodeHarness):
     def __init__(self, context) -> None:
-        self.executor = SingleThreadedExecutor(context=context)
-        self.model = ModelNode(context=context)
-        self.probe = rclpy.create_node("ik_probe", context=context)
-        self.chain_pub = self.probe.create_publisher(ModuleChain, "modrobot/chain", LATCHED_QOS)
-        self.client = self.probe.create_client(SolveIK, "modrobot_model/solve_ik")
-        self.executor.add_node(self.model)
-        self.executor.add_node(self.probe)
+        super().__init__(context, "ik_probe", TIMEOUT)
+        self.ik = self.client(SolveIK, "solve_ik")
 
     def publish_chain(self, configuration_id: str = "cfg-ik") -> None:
-        msg = ModuleChain(configuration_id=configuration_id, source="topics")
-        for k, m in enumerate(load_assembly(PAPER).modules):
-            msg.modules.append(ModuleDescriptor(uid=m.uid, type_name=m.type_name, parent=k - 1,
-                                                parent_connector=0, blob=codec.encode(m)))
-        self.chain_pub.publish(msg)
-        assert spin_until(self.executor, lambda: self.model.served is not None, TIMEOUT), \
-            "the model node did not synthesise the chain"
+        """Serve the paper arm, as discovery would publish it."""
+        self.serve(load_assembly(PAPER), configuration_id)
 
     def call(self, request: SolveIK.Request) -> SolveIK.Response:
-        return call_service(self.executor, self.client, request, TIMEOUT)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.probe.destroy_node()
-        self.model.destroy_node()
+        return super().call(self.ik, request)
 
 
 @pytest.fixture

@@ -14,20 +14,13 @@ from pathlib import Path
 import numpy as np
 import pinocchio as pin
 import pytest
-import rclpy
-from rclpy.executors import SingleThreadedExecutor
-from std_msgs.msg import String
 
-from modrobot_msgs.msg import ModuleChain, ModuleDescriptor
-from modrobot_msgs.msg import RobotModel as RobotModelMsg
 from modrobot_msgs.srv import ComputeDynamics, ForwardKinematics
 from modrobot_ros import codec
 from modrobot_ros.assembly import Assembly
 from modrobot_ros.library import load_assembly
-from modrobot_ros.nodes.common import LATCHED_QOS
-from modrobot_ros.nodes.model import ModelNode
 from reference_model import ReferenceArm
-from ros_helpers import call_service, spin_until
+from ros_helpers import ModelNodeHarness
 
 TREE = Path(__file__).resolve().parent.parent / "config" / "assemblies" / "two_arm_torso.yaml"
 TIMEOUT = 20.0
@@ -46,42 +39,18 @@ def _pose_matrix(pose) -> np.ndarray:
     return t
 
 
-class Harness:
+class Harness(ModelNodeHarness):
     def __init__(self, context) -> None:
-        self.executor = SingleThreadedExecutor(context=context)
-        self.node = ModelNode(context=context)
-        self.probe = rclpy.create_node("tree_probe", context=context)
-        self.models: list[RobotModelMsg] = []
-        self.urdf: list[str] = []
-        self.chain_pub = self.probe.create_publisher(ModuleChain, "modrobot/chain", LATCHED_QOS)
-        self.probe.create_subscription(RobotModelMsg, "modrobot/model", self.models.append,
-                                       LATCHED_QOS)
-        self.probe.create_subscription(String, "robot_description",
-                                       lambda m: self.urdf.append(m.data), LATCHED_QOS)
-        self.fk = self.probe.create_client(ForwardKinematics, "modrobot_model/forward_kinematics")
-        self.dyn = self.probe.create_client(ComputeDynamics, "modrobot_model/compute_dynamics")
-        self.executor.add_node(self.node)
-        self.executor.add_node(self.probe)
+        super().__init__(context, "tree_probe", TIMEOUT)
+        self.fk = self.client(ForwardKinematics, "forward_kinematics")
+        self.dyn = self.client(ComputeDynamics, "compute_dynamics")
 
     def publish_tree(self) -> Assembly:
+        """Serve the two-arm torso; returns it as the node sees it (float32 records)."""
         asm = load_assembly(TREE)
-        msg = ModuleChain(configuration_id="cfg-tree", source="topics")
-        for m, parent, connector in zip(asm.modules, asm.parents, asm.parent_connectors):
-            msg.modules.append(ModuleDescriptor(uid=m.uid, type_name=m.type_name, parent=parent,
-                                                parent_connector=connector, blob=codec.encode(m)))
-        self.chain_pub.publish(msg)
-        assert spin_until(self.executor, lambda: bool(self.models) and bool(self.urdf), TIMEOUT), \
-            "the model node did not serve the tree"
+        self.serve(asm, "cfg-tree")
         return Assembly.tree([codec.quantize(m) for m in asm.modules], asm.parents,
                              asm.parent_connectors)
-
-    def call(self, client, request):
-        return call_service(self.executor, client, request, TIMEOUT)
-
-    def close(self) -> None:
-        self.executor.shutdown()
-        self.probe.destroy_node()
-        self.node.destroy_node()
 
 
 @pytest.fixture
