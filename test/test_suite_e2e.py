@@ -170,18 +170,24 @@ def record_motion(suite, probe, executor, goal: list[float]
     :raises Interrupted: if the controller leaves TRACKING on the way.
     """
     nq = len(goal)
+
+    def started() -> bool:
+        # Any state of a new reference since the call: the first ones may be served
+        # before the call's answer, so the latest state can already be past them.
+        return any(s.state == ControllerState.TRACKING and s.reference_time < 0.4
+                   for s in probe.states)
+
     # Home to q = 0 first (the arm hung under zero torque before the controller took it).
+    probe.states.clear()
     result = call(executor, probe.move_to, MoveTo.Request(positions=[0.0] * nq, duration=0.5))
     assert result.success, result.message
-    wait(executor, lambda: probe.state.state == ControllerState.TRACKING
-         and probe.state.reference_time < 0.4, 10.0, "homing to start", suite)
+    wait(executor, started, 10.0, "homing to start", suite)
     wait_tracking(executor, probe, lambda: 1.0 <= probe.state.reference_time, 30.0, "homing",
                   suite)
     probe.states.clear()
     result = call(executor, probe.move_to, MoveTo.Request(positions=list(goal), duration=1.0))
     assert result.success, result.message
-    wait(executor, lambda: probe.state.state == ControllerState.TRACKING
-         and probe.state.reference_time < 0.4, 10.0, "the motion to start", suite)
+    wait(executor, started, 10.0, "the motion to start", suite)
     # States of the homing reference may still be in flight: the new one restarts at 0.
     wait_tracking(executor, probe, lambda: any(
         s.state == ControllerState.TRACKING and s.reference_time >= 2.0

@@ -126,6 +126,9 @@ class Recorder(Node):
         self.latest_reference_time = 0.0
         self.last_ref_stamp = 0
         self.last_truth_stamp = 0
+        #: How many references the controller has started (its reference time restarted).
+        self.reference_starts = 0
+        self._last_reference_time: float | None = None
         self.create_subscription(RobotModelMsg, "modrobot/model", self._on_model, LATCHED_QOS)
         self.create_subscription(ControllerState, "modrobot_controller/state", self._on_state,
                                  RECORD_QOS)
@@ -138,17 +141,31 @@ class Recorder(Node):
 
     def _on_state(self, msg: ControllerState) -> None:
         self.state = msg
-        if self.recording and msg.state == ControllerState.TRACKING:
+        if msg.state != ControllerState.TRACKING:
+            self._last_reference_time = None
+            return
+        if self._last_reference_time is None or msg.reference_time < self._last_reference_time:
+            # A new reference: only its own samples belong to the recording. (Its first
+            # states may come before the move_to answer: this process serves one
+            # callback at a time, and the 1 kHz topics keep it busy.)
+            self.reference_starts += 1
+            self.refs.clear()
+            self.latest_reference_time = 0.0
+            self.last_ref_stamp = 0
+        self._last_reference_time = msg.reference_time
+        if self.recording:
             stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
             self.refs[stamp] = (np.array(msg.q_ref), msg.reference_time)
             self.latest_reference_time = max(self.latest_reference_time, msg.reference_time)
             self.last_ref_stamp = max(self.last_ref_stamp, stamp)
 
     def _on_truth(self, msg: JointState) -> None:
-        if self.recording:
-            stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
-            self.truth[stamp] = np.array(msg.position)
-            self.last_truth_stamp = max(self.last_truth_stamp, stamp)
+        # Kept whether or not a motion is being recorded: the controller's states
+        # may lag the simulator's in this process's queue, and the true state of a
+        # recorded reference sample must still be here when that sample arrives.
+        stamp = msg.header.stamp.sec * 10**9 + msg.header.stamp.nanosec
+        self.truth[stamp] = np.array(msg.position)
+        self.last_truth_stamp = max(self.last_truth_stamp, stamp)
 
 
 def spin_until(executor, predicate, timeout: float, suite: Suite | None = None) -> bool:
@@ -165,17 +182,14 @@ def spin_until(executor, predicate, timeout: float, suite: Suite | None = None) 
 def move(executor, recorder: Recorder, suite: Suite, positions: list[float],
          duration: float) -> None:
     """Call the controller's move_to and wait until it is tracking the new goal."""
+    starts = recorder.reference_starts
     future = recorder.move_to.call_async(MoveTo.Request(positions=positions, duration=duration))
     if not spin_until(executor, future.done, 10.0, suite) or not future.result().success:
         why = future.result().message if future.done() else "no answer"
         raise RuntimeError(f"move_to {positions} was refused: {why}")
-    # Wait for the first state of the new reference (its reference time restarts);
-    # states of the previous reference still in flight are not recorded.
-    spin_until(executor, lambda: recorder.state.state == ControllerState.TRACKING
-               and recorder.state.reference_time < 0.5, 10.0, suite)
-    recorder.refs.clear()
-    recorder.truth.clear()
-    recorder.latest_reference_time = 0.0
+    # The first state of the new reference (its reference time restarts); states of
+    # the previous one still in flight do not count (the recorder drops them).
+    spin_until(executor, lambda: recorder.reference_starts > starts, 10.0, suite)
 
 
 #: The tree run: two [a-b-c] arms on the torso module t, computed torque, a goal that
@@ -213,8 +227,8 @@ def record_motion(executor, recorder: Recorder, suite: Suite, label: str, nq: in
         return False
     what = "the Section IV goal" if tuple(goal) == experiments.Q_FINAL else "the goal"
     say(f"  {label}: sending {what} q_f = {list(goal)} in {experiments.T_MOTION:g} s")
+    recorder.recording = True  # before the call: the new reference may start at once
     move(executor, recorder, suite, [float(v) for v in goal], experiments.T_MOTION)
-    recorder.recording = True
 
     def recorded() -> bool:
         # Both streams must have caught up: the executor serves one callback at a
@@ -323,6 +337,9 @@ def _join(recorder: Recorder, law: str, noise: bool) -> Run:
                            f"joint states ({len(recorder.refs)} references, "
                            f"{len(recorder.truth)} states)")
     t = np.array([r[0] for r in rows])
+    if t[0] > 0.1 or t[-1] < experiments.T_RECORD - 0.1:
+        raise RuntimeError(f"the paired samples cover reference times {t[0]:.3f} to "
+                           f"{t[-1]:.3f} s, not the motion from 0 to {experiments.T_RECORD:g} s")
     return Run(law=law, noise=noise, rate_hz=1000.0, through_ros=True, t=t,
                q_r=np.array([r[1] for r in rows]), q=np.array([r[2] for r in rows]))
 
