@@ -14,7 +14,7 @@ CORE_MODULES = [
     "modrobot_ros.bus", "modrobot_ros.sim_bus", "modrobot_ros.model_service",
     "modrobot_ros.report", "modrobot_ros.yaml_paths", "modrobot_ros.cli.inspect",
     "modrobot_ros.can_protocol", "modrobot_ros.ik", "modrobot_ros.aim",
-    "modrobot_ros.cli.aim2assembly",
+    "modrobot_ros.cli.aim2assembly", "modrobot_ros.plant",
 ]
 
 # Run in a fresh interpreter so modules imported by other tests do not hide an import.
