@@ -18,3 +18,7 @@ modrobot_sim:
     can_interface: socketcan      # bus can: python-can interface (virtual: one process only)
     can_channel: can0             # bus can: python-can channel
     can_bitrate: 1000000          # bus can: bit rate, bit/s
+    plant_error_seed: -1          # seed of the true arm's errors against the blobs (docs/plant.md); -1 = exact plant
+    plant_mass_error: 0.05        # bound of each part's relative mass error (+-5 %)
+    plant_position_error_m: 0.002 # bound of each length and centre-of-mass error, m
+    plant_angle_error_rad: 0.02   # bound of each part angle and inertia-axis error, rad

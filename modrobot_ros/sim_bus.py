@@ -18,6 +18,13 @@ When the assembly changes, the arm is rebuilt from the new modules; the
 joints that remain keep their position and velocity, a new joint starts at
 rest at zero. ``simulate_arm=False`` keeps only the modules (for assemblies
 the dynamics cannot simulate, or discovery tests that need no arm).
+
+Plant ≠ model. Each module announces the blob of its nominal record, but the
+arm is built from its *true* record, :func:`~modrobot_ros.plant.true_record`
+with the bus's :class:`~modrobot_ros.plant.PlantErrors` (seeded by the module's
+uid, so a module keeps its true parameters across plug and unplug). Without
+``plant`` (the default) the true records are the nominal ones, and the only
+difference the controller meets is the blob's float32 rounding.
 """
 
 from __future__ import annotations
@@ -34,6 +41,7 @@ from modrobot_ros.discovery import Announcement, bus_order
 from modrobot_ros.errors import AssemblyError
 from modrobot_ros.library import derived_uid, load_assembly_and_library, make_record
 from modrobot_ros.model import RobotModel
+from modrobot_ros.plant import PlantErrors, true_assembly
 from modrobot_ros.records import ModuleRecord
 from modrobot_ros.simulation import SimulatedArm
 from modrobot_ros.synthesis import joint_name, synthesize
@@ -68,13 +76,17 @@ class SimBus:
     :param assembly: the initial modules (any parents-first order), base pose and gravity.
     :param library: module types available to :meth:`plug` (type → YAML entry).
     :param simulate_arm: build the :class:`SimulatedArm` (needs a model of the assembly).
+    :param plant: the errors between the true arm and the modules' records; None
+        (the default) or an exact :class:`PlantErrors`: the arm is the records.
     :param arm_options: keyword arguments of :class:`SimulatedArm` (substep, noise, seed).
     """
 
     def __init__(self, assembly: Assembly, *,
                  library: Mapping[str, Mapping[str, Any]] | None = None,
-                 simulate_arm: bool = True, **arm_options: Any) -> None:
+                 simulate_arm: bool = True, plant: PlantErrors | None = None,
+                 **arm_options: Any) -> None:
         self.library = dict(library or {})
+        self.plant = PlantErrors() if plant is None else plant
         self.world2base = np.array(assembly.world2base)
         self.gravity = np.array(assembly.gravity)
         self._arm_options = arm_options
@@ -88,13 +100,15 @@ class SimBus:
         self.arm = self._build_arm(None)
 
     @classmethod
-    def from_file(cls, path: str | os.PathLike[str], **options: Any) -> "SimBus":
+    def from_file(cls, path: str | os.PathLike[str], *, plant: PlantErrors | None = None,
+                  **options: Any) -> "SimBus":
         """Load an assembly file; its library provides the types :meth:`plug` can add.
 
+        :param plant: the errors of the true arm, as for :class:`SimBus`.
         :param options: keyword arguments of :class:`SimBus` (``simulate_arm``, arm options).
         """
         assembly, library = load_assembly_and_library(path)
-        return cls(assembly, library=library, **options)
+        return cls(assembly, library=library, plant=plant, **options)
 
     @property
     def nq(self) -> int:
@@ -121,10 +135,14 @@ class SimBus:
         return f"[{branch(0)}] ({self.nq} modules)"
 
     def assembly(self) -> Assembly:
-        """The assembly the modules form, in bus order."""
+        """The assembly the modules form, in bus order (their nominal records, as announced)."""
         return Assembly.tree([m.record for m in self.modules], self.parents,
                              self.parent_connectors, world2base=self.world2base,
                              gravity=self.gravity)
+
+    def true_assembly(self) -> Assembly:
+        """The assembly of the true modules, in bus order: what the arm is built from."""
+        return true_assembly(self.assembly(), self.plant)
 
     def _children(self, k: int) -> list[tuple[int, int]]:
         return sorted((c, i) for i, (p, c) in enumerate(zip(self.parents, self.parent_connectors))
@@ -158,7 +176,8 @@ class SimBus:
                    assembly: Assembly | None = None) -> SimulatedArm | None:
         if not self._simulate_arm:
             return None
-        robot = RobotModel(synthesize(self.assembly() if assembly is None else assembly))
+        nominal = self.assembly() if assembly is None else assembly
+        robot = RobotModel(synthesize(true_assembly(nominal, self.plant)))
         arm = SimulatedArm(robot, **self._arm_options)
         if old is not None and keep is not None:
             # keep[i] is the old joint index of new joint i, or -1 for a new one.

@@ -65,6 +65,7 @@ from modrobot_ros.can_firmware import CanModuleSet
 from modrobot_ros.errors import ModRobotError
 from modrobot_ros.nodes.common import declare, run_node
 from modrobot_ros.yaml_paths import default_assembly_path
+from modrobot_ros.plant import PlantErrors
 from modrobot_ros.sim_bus import SimBus
 
 #: joint_states: reliable, shallow; a controller may subscribe best effort.
@@ -107,6 +108,15 @@ class SimNode(Node):
                                 "bus can: python-can interface (virtual only within one process)")
         can_channel = declare(self, "can_channel", "can0", "bus can: python-can channel")
         can_bitrate = declare(self, "can_bitrate", 1_000_000, "bus can: bit rate, bit/s")
+        plant_seed = declare(self, "plant_error_seed", -1,
+                             "seed of the true arm's errors against the modules' records "
+                             "(docs/plant.md); -1: the exact plant")
+        plant_mass = declare(self, "plant_mass_error", 0.05,
+                             "bound of the relative mass error of each part (0.05 = ±5 %)")
+        plant_position = declare(self, "plant_position_error_m", 0.002,
+                                 "bound of each length and centre-of-mass error, m")
+        plant_angle = declare(self, "plant_angle_error_rad", 0.02,
+                              "bound of each part angle and inertia-axis error, rad")
         # Validate once, failing at start-up with the parameter's name.
         for name, value in (("rate_hz", rate_hz), ("substep_us", substep_us),
                             ("command_timeout_ms", timeout_ms), ("heartbeat_period_s", heartbeat),
@@ -118,7 +128,10 @@ class SimNode(Node):
             raise ValueError(f"parameter bus (={bus!r}) must be topics or can")
         self.bus = bus
         self.sim = SimBus.from_file(assembly, substep=substep_us * 1e-6, sigma_q=sigma_q,
-                                    sigma_dq=sigma_dq, sigma_u=sigma_u, seed=seed)
+                                    sigma_dq=sigma_dq, sigma_u=sigma_u, seed=seed,
+                                    plant=PlantErrors(seed=plant_seed, mass_error=plant_mass,
+                                                      position_error_m=plant_position,
+                                                      angle_error_rad=plant_angle))
         self.dt = 1.0 / rate_hz
         self.command_timeout = timeout_ms * 1e-3
         self._last_command: np.ndarray | None = None
