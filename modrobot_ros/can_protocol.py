@@ -97,6 +97,27 @@ BASE_NODE = 0
 #: Distinct copies of one segment a controller keeps during a transfer.
 MAX_COPIES = 4
 
+#: What the controller's discovery side (``bus.can_bus``) reads, as identifier
+#: blocks ``(first, count)`` of §2: both blocks of blob segments (q = 64..127 from
+#: ID_SEGMENT_HIGH_BASE, for blobs > 512 bytes), INFO, TOPOLOGY, and HEARTBEAT
+#: with BOOT. Receive filters are built from this (:func:`id_filters`), so a
+#: frame kind added to the map is one entry here, not a hand-written mask.
+DISCOVERY_RX_BLOCKS = (
+    (ID_SEGMENT_HIGH_BASE, SEGMENT_SLOTS * SEGMENTS_PER_SLOT),
+    (ID_SEGMENT_BASE, SEGMENT_SLOTS * SEGMENTS_PER_SLOT),
+    (ID_INFO_BASE, NODE_MAX + 1),
+    (ID_TOPOLOGY_BASE, NODE_MAX + 1),
+    (ID_HEARTBEAT_BASE, NODE_MAX + 1),
+)
+#: What the runtime master (``can_runtime``) reads: FEEDBACK, INFO, CTRL (for
+#: RESET) and HEARTBEAT; not the blob segments, which make up most of an enumeration.
+RUNTIME_RX_BLOCKS = (
+    (ID_FEEDBACK_BASE, NODE_MAX + 1),
+    (ID_INFO_BASE, NODE_MAX + 1),
+    (ID_CTRL, 1),
+    (ID_HEARTBEAT_BASE, NODE_MAX + 1),
+)
+
 #: Version of this protocol, sent in every heartbeat. The tree extension (ENABLE_NEXT
 #: with a connector, the long ASSIGN, TOPOLOGY, segments 64..127) keeps it at 1: it
 #: adds frame lengths and identifiers that an older module drops as unknown, and a
@@ -614,6 +635,35 @@ def parse_segment_id(can_id: int) -> tuple[int, int] | None:
             slot, seq = divmod(offset, SEGMENTS_PER_SLOT)
             return slot, seq + high
     return None
+
+
+def id_filters(blocks: Iterable[tuple[int, int]]) -> list[dict[str, int | bool]]:
+    """Acceptance filters that pass exactly the identifiers of ``blocks``.
+
+    In python-can's ``can_filters`` form: an identifier passes a filter when
+    ``id & can_mask == can_id & can_mask``. Each block is split into aligned
+    power-of-two runs, one filter each (what socketcan and a CAN controller's
+    mask registers take), e.g. ``(0x200, 256)`` gives ``0x200/0x700``.
+
+    :param blocks: ``(first, count)`` ranges of 11-bit identifiers, such as
+        :data:`DISCOVERY_RX_BLOCKS`.
+    :return: dicts with ``can_id``, ``can_mask`` and ``extended`` (False).
+    :raises ValueError: for an empty block or one outside 0..0x7FF.
+    """
+    filters: list[dict[str, int | bool]] = []
+    for first, count in blocks:
+        if count <= 0 or first < 0 or first + count - 1 > CAN_ID_MAX:
+            raise ValueError(f"identifier block ({first:#x}, {count}) must be non-empty and "
+                             f"within 0..{CAN_ID_MAX:#x}")
+        start, end = first, first + count
+        while start < end:
+            size = start & -start if start else CAN_ID_MAX + 1  # the alignment of start
+            while size > end - start:
+                size //= 2
+            filters.append({"can_id": start, "can_mask": CAN_ID_MAX & ~(size - 1),
+                            "extended": False})
+            start += size
+    return filters
 
 
 def segments(blob: bytes) -> list[bytes]:

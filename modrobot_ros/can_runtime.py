@@ -67,16 +67,12 @@ LOG = logging.getLogger(__name__)
 #: new chain is noticed while no cycle runs.
 POLL_S = 0.02
 
-#: What the master reads from the bus (python-can ``can_filters``): FEEDBACK
-#: (0x100-0x17F), INFO (0x580-0x5FF), CTRL (0x600, for RESET) and HEARTBEAT
+#: What the master reads from the bus (python-can ``can_filters``), built from the
+#: protocol's identifier map (:data:`~modrobot_ros.can_protocol.RUNTIME_RX_BLOCKS`):
+#: FEEDBACK (0x100-0x17F), INFO (0x580-0x5FF), CTRL (0x600, for RESET) and HEARTBEAT
 #: (0x700-0x77F). Blob segments, which make up most of an enumeration, are not
 #: needed; on socketcan the kernel drops them.
-BRIDGE_FILTERS = (
-    {"can_id": cp.ID_FEEDBACK_BASE, "can_mask": 0x780, "extended": False},
-    {"can_id": cp.ID_INFO_BASE, "can_mask": 0x780, "extended": False},
-    {"can_id": cp.ID_CTRL, "can_mask": 0x7FF, "extended": False},
-    {"can_id": cp.ID_HEARTBEAT_BASE, "can_mask": 0x780, "extended": False},
-)
+BRIDGE_FILTERS = tuple(cp.id_filters(cp.RUNTIME_RX_BLOCKS))
 
 
 def bus_load(modules: int, rate_hz: float, bitrate: float = 1_000_000) -> float:

@@ -513,6 +513,48 @@ def test_identifier_map_of_the_tree_extension() -> None:
     assert all(cp.parse_segment_id(i) is None for i in topology)
 
 
+def passes(filters, can_id: int) -> bool:
+    """python-can's rule for ``can_filters``, written out: some filter matches under its mask."""
+    return any(can_id & f["can_mask"] == f["can_id"] & f["can_mask"] for f in filters)
+
+
+@pytest.mark.parametrize("blocks", [
+    [(0x000, 2048)],                  # everything: one filter without mask bits
+    [(0x200, 256), (0x580, 128)],     # aligned blocks: one filter each
+    [(0x001, 127), (0x7FF, 1)],       # unaligned: split into runs
+    [(0x123, 77)],
+])
+def test_id_filters_pass_exactly_their_blocks(blocks) -> None:
+    filters = cp.id_filters(blocks)
+    wanted = {i for first, count in blocks for i in range(first, first + count)}
+    assert {i for i in range(cp.CAN_ID_MAX + 1) if passes(filters, i)} == wanted
+    assert all(f["extended"] is False for f in filters)
+    with pytest.raises(ValueError, match="0x7ff"):
+        cp.id_filters([(0x7F0, 17)])
+
+
+def test_discovery_filters_pass_every_frame_the_controller_reads() -> None:
+    filters = cp.id_filters(cp.DISCOVERY_RX_BLOCKS)
+    # Every segment of every node, both identifier blocks (blobs up to 1024 bytes:
+    # the 599 of an 8-output module need segments 64..74).
+    segment_ids = {cp.segment_id(n, q) for n in range(cp.NODE_MIN, cp.NODE_MAX + 1)
+                   for q in range(cp.MAX_SEGMENTS)}
+    answers = {base + n for base in (cp.ID_INFO_BASE, cp.ID_TOPOLOGY_BASE, cp.ID_HEARTBEAT_BASE)
+               for n in range(cp.NODE_MIN, cp.NODE_MAX + 1)}
+    read = segment_ids | answers | {cp.ID_BOOT}
+    assert all(passes(filters, i) for i in read)
+    # ... and none of the runtime frames (7 kHz for 5 modules at 1 kHz) or its own commands.
+    runtime = {cp.ID_SYNC} | set(range(cp.ID_EFFORT_BASE, cp.ID_EFFORT_BASE + 32)) | set(
+        range(cp.ID_FEEDBACK_BASE, cp.ID_FEEDBACK_BASE + 128))
+    own = {cp.ID_CTRL} | set(range(cp.ID_ASSIGN_UID_BASE, cp.ID_ASSIGN_UID_BASE + 128))
+    assert not any(passes(filters, i) for i in runtime | own)
+    # The runtime master's: FEEDBACK, INFO, CTRL (RESET), heartbeats; no segment.
+    bridge = cp.id_filters(cp.RUNTIME_RX_BLOCKS)
+    assert all(passes(bridge, i) for i in {cp.ID_FEEDBACK_BASE + n for n in range(1, 128)}
+               | {cp.ID_INFO_BASE + 5, cp.ID_CTRL, cp.ID_HEARTBEAT_BASE + 5})
+    assert not any(passes(bridge, i) for i in segment_ids | {cp.ID_SYNC})
+
+
 def test_tree_enumeration_frames_by_hand() -> None:
     # A 2-output torso (blob 239 bytes: 30 segments, the last 7 bytes), a on connector 0,
     # c on connector 1: RESET; torso ASSIGN, INFO, TOPOLOGY, 30; ENABLE_NEXT(1, 0),

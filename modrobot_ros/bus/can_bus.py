@@ -658,9 +658,19 @@ class _Engine:
                            parent_connector=entry.parent_connector)
 
 
+#: What the controller reads (python-can ``can_filters``), built from the protocol's
+#: identifier map (:data:`~modrobot_ros.can_protocol.DISCOVERY_RX_BLOCKS`): both blocks
+#: of blob segments, INFO, TOPOLOGY, HEARTBEAT and BOOT. The runtime frames (SYNC,
+#: EFFORT, FEEDBACK: about 7 per cycle, 7 kHz for 5 modules at 1 kHz) would
+#: otherwise wake the receive thread for nothing; on socketcan the kernel drops them.
+DISCOVERY_FILTERS = tuple(cp.id_filters(cp.DISCOVERY_RX_BLOCKS))
+
+
 def _open_can(interface: str, channel: str, bitrate: int, can_kwargs: dict | None) -> can.BusABC:
+    kwargs = {"can_filters": list(DISCOVERY_FILTERS)}
+    kwargs.update(can_kwargs or {})
     try:
-        return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **(can_kwargs or {}))
+        return can.Bus(interface=interface, channel=channel, bitrate=bitrate, **kwargs)
     except (can.CanError, OSError, ValueError) as err:
         raise BusError(f"cannot open CAN interface {interface!r} channel {channel!r} at "
                        f"{bitrate} bit/s: {err}") from err
@@ -729,7 +739,8 @@ def enumerate_chain(*, interface: str = "socketcan", channel: str = "can0",
     :param segment_timeout: see :class:`Timing`.
     :param retries: see :class:`Timing`.
     :param backoff: see :class:`Timing`.
-    :param can_kwargs: further keyword arguments of ``can.Bus``.
+    :param can_kwargs: further keyword arguments of ``can.Bus`` (default:
+        :data:`DISCOVERY_FILTERS`).
     :return: the chain, the entries, the traffic and the wall time.
     :raises BusTimeout: a module does not answer or its blob transfer fails;
         the message names the position, node and (when known) uid.
@@ -805,7 +816,8 @@ class CanBus(ModuleBus):
         also the shortest time between enumerations caused by heartbeats from
         unknown nodes, s.
     :param max_queue: announcements kept before the oldest are dropped.
-    :param can_kwargs: further keyword arguments of ``can.Bus``.
+    :param can_kwargs: further keyword arguments of ``can.Bus`` (default:
+        :data:`DISCOVERY_FILTERS`).
     :raises BusError: if the python-can bus cannot be opened.
     """
 

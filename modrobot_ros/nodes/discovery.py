@@ -33,7 +33,6 @@ from rclpy.parameter import Parameter
 
 from modrobot_msgs.msg import BusStatus, ModuleChain
 from modrobot_msgs.srv import Rescan
-from modrobot_ros import can_protocol as cp
 from modrobot_ros.bus import open_bus
 from modrobot_ros.discovery import BusState, ChainAssembler, Evaluation
 from modrobot_ros.errors import ModRobotError
@@ -42,14 +41,6 @@ from modrobot_ros.nodes.conversions import chain_to_msg
 
 #: How often a persisting fault is re-reported on /diagnostics, s.
 DIAGNOSTICS_PERIOD = 1.0
-
-#: What the ``can`` backend reads (python-can ``can_filters``): identifiers
-#: 0x400-0x7FF, i.e. blob segments, INFO, heartbeats and BOOT. The runtime
-#: frames below 0x400 (SYNC, EFFORT, FEEDBACK: about 7 per cycle, 7 kHz for 5
-#: modules at 1 kHz) would otherwise wake its receive thread for nothing; on
-#: socketcan the kernel drops them.
-DISCOVERY_FILTERS = [{"can_id": cp.ID_SEGMENT_BASE, "can_mask": 0x400, "extended": False}]
-
 
 def parse_uids(name: str, texts: list[str] | None) -> list[int] | None:
     """The uids of a string-array parameter (``"0x..."`` or decimal); None if it is empty.
@@ -81,8 +72,8 @@ BUS_OPTIONS: dict[str, Callable[[Node, dict[str, Any]], dict[str, Any]]] = {
     "can": lambda node, p: {
         "interface": p["can_interface"], "channel": p["can_channel"],
         "bitrate": p["can_bitrate"],
-        "declared_order": parse_uids("declared_order", p["declared_order"]),
-        "can_kwargs": {"can_filters": DISCOVERY_FILTERS}},
+        # The backend reads only the frames discovery needs (can_bus.DISCOVERY_FILTERS).
+        "declared_order": parse_uids("declared_order", p["declared_order"])},
 }
 
 
