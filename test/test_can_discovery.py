@@ -44,6 +44,14 @@ UIDS = [m.uid for m in ASSEMBLY.modules]
 
 REFERENCE = topic_chain(SimBus(ASSEMBLY))
 
+#: For frame counts: timeouts long enough that a thread stall of the loaded test machine
+#: causes no retry (each retry adds frames; the protocol, not the timing, is under test).
+#: The defaults (20 ms) retry after a stall of a busy core and add frames to the count.
+PATIENT = {"response_timeout": 0.25, "segment_timeout": 0.25}
+#: The same for a CanBus that must send nothing after its enumeration: a heartbeat
+#: delayed past the default 0.5 s heartbeat_timeout by a stall would enumerate again.
+PATIENT_BUS = {**PATIENT, "heartbeat_timeout": 2.0}
+
 
 def assert_same_chain(chain: Chain, reference: Chain) -> None:
     assert [m.blob for m in chain.modules] == [m.blob for m in reference.modules]
@@ -163,7 +171,7 @@ def test_firmware_that_missed_the_reset_drops_its_node_on_the_new_session() -> N
 def test_babac_over_can_gives_the_topic_chain(channel: str) -> None:
     sim = SimBus.from_file(PAPER)
     with CanModuleSet(sim, channel=channel):
-        result = enumerate_chain(interface="virtual", channel=channel)
+        result = enumerate_chain(interface="virtual", channel=channel, **PATIENT)
     assert_same_chain(result.chain, topic_chain(sim))
     assert [m.record.type_name for m in result.chain.modules] == list("babac")
     assert result.chain.source == "can"
@@ -173,7 +181,7 @@ def test_babac_over_can_gives_the_topic_chain(channel: str) -> None:
 
 def test_canbus_announces_the_topic_chain_then_repeats_without_transfer(channel: str) -> None:
     with CanModuleSet(ASSEMBLY, channel=channel), \
-            open_bus("can", interface="virtual", channel=channel) as bus:
+            open_bus("can", interface="virtual", channel=channel, **PATIENT_BUS) as bus:
         assert isinstance(bus, CanBus)
         bus.request_scan()
         assembler = ChainAssembler(source="can")
@@ -470,7 +478,8 @@ def run_scan(*args: str) -> subprocess.CompletedProcess:
 
 
 def test_scan_cli_prints_the_topic_chain() -> None:
-    result = run_scan("--sim", PAPER)
+    # Long timeouts: a stall of the loaded machine must not add retry frames to the count.
+    result = run_scan("--sim", PAPER, "--timeout", str(PATIENT["response_timeout"]))
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     assert list(report) == ["uids", "type_names", "configuration_id", "frames", "elapsed_s"]
@@ -677,11 +686,6 @@ def tree_frames(assembly: Assembly) -> int:
     return frames
 
 
-#: For frame counts: timeouts long enough that a thread stall of the loaded test machine
-#: causes no retry (each retry adds frames; the protocol, not the timing, is under test).
-PATIENT = {"response_timeout": 0.25, "segment_timeout": 0.25}
-
-
 def test_tree_fixtures_have_several_outputs_and_v2_blobs() -> None:
     tree = two_branch()
     assert [m.n_outputs for m in tree.modules] == [3, 1, 1, 1]
@@ -743,7 +747,7 @@ def test_a_chain_needs_the_frames_it_always_did(channel: str) -> None:
 def test_canbus_announces_a_tree_and_repeats_it_without_transfer(channel: str) -> None:
     tree = two_branch()
     with CanModuleSet(tree, channel=channel), \
-            CanBus(interface="virtual", channel=channel) as bus:
+            CanBus(interface="virtual", channel=channel, **PATIENT_BUS) as bus:
         bus.request_scan()
         assembler = ChainAssembler(source="can")
         result = drive(bus, assembler, complete_with(4))
@@ -855,7 +859,8 @@ def test_lossy_canbus_never_completes_with_a_wrong_tree(channel: str, seed: int)
 def test_scan_cli_prints_a_tree_and_names_a_broken_connector() -> None:
     tree = load_assembly("config/assemblies/two_arm_torso.yaml")
     # Long timeouts: a stall of the loaded machine must not add retry frames to the count.
-    result = run_scan("--sim", "config/assemblies/two_arm_torso.yaml", "--timeout", "0.25")
+    result = run_scan("--sim", "config/assemblies/two_arm_torso.yaml", "--timeout",
+                      str(PATIENT["response_timeout"]))
     assert result.returncode == 0, result.stderr
     report = json.loads(result.stdout)
     order = depth_first(tree)
