@@ -363,3 +363,72 @@ def test_pd_gravity_under_mismatch(seed):
     friction = np.array([m.joint.friction for m in decoded.modules])
     lag = np.linalg.norm(friction * 1.875 * Q_F / KP)
     assert np.max(norm[t <= T_MOTION + 1e-9]) == pytest.approx(lag, rel=0.1)
+
+
+# --------------------------------------------------------------------------- through ROS
+
+@pytest.mark.parametrize("seed", [-1, 2], ids=["exact", "seed-2"])
+def test_sim_node_parameters_reach_the_plant(ros_context, seed):
+    """modrobot_sim with plant_* parameters: the announced blobs are the nominal
+    records', the arm is the true one, and under no command the arm moves as
+    the true records say.
+
+    The observable: at q = 0 the nominal [b-a-b-a-c] stands upright, so gravity
+    loads only the prismatic joint; g of the revolute joints is cos(-π/2) ≈ 6e-17
+    times a lever, and they stay at rest (< 1e-9 rad) whatever the modules do
+    without a command (no torque, or a hold). The true records tilt the axes by
+    up to 0.04 rad, which loads the revolute joints by ~1e-2 N m, so they move
+    (~1e-4 rad even against a 200 N m/rad hold).
+    """
+    from rclpy.executors import SingleThreadedExecutor
+    from rclpy.node import Node
+    from rclpy.parameter import Parameter
+    from sensor_msgs.msg import JointState
+
+    from modrobot_msgs.msg import ModuleAnnouncement
+    from modrobot_ros.bus.topics import ANNOUNCE_QOS
+    from modrobot_ros.library import load_assembly
+    from modrobot_ros.nodes.sim import STATE_QOS, SimNode
+    from ros_helpers import spin_until
+
+    bounds = dict(mass_error=0.04, position_error_m=0.0015, angle_error_rad=0.015)
+    probe = Node("plant_probe", context=ros_context)
+    blobs: dict[int, bytes] = {}
+    states: list[np.ndarray] = []
+    probe.create_subscription(ModuleAnnouncement, "modrobot/bus/announce",
+                              lambda m: blobs.__setitem__(m.position, bytes(m.blob)),
+                              ANNOUNCE_QOS)
+    probe.create_subscription(JointState, "modrobot_sim/true_joint_states",
+                              lambda m: states.append(np.array(m.position)), STATE_QOS)
+    sim = SimNode(context=ros_context, parameter_overrides=[
+        Parameter("assembly", value=str(BABAC)), Parameter("plant_error_seed", value=seed),
+        Parameter("plant_mass_error", value=bounds["mass_error"]),
+        Parameter("plant_position_error_m", value=bounds["position_error_m"]),
+        Parameter("plant_angle_error_rad", value=bounds["angle_error_rad"])])
+    executor = SingleThreadedExecutor(context=ros_context)
+    for node in (probe, sim):
+        executor.add_node(node)
+    try:
+        nominal = load_assembly(BABAC)
+        errors = PlantErrors(seed=seed, **bounds)
+        # The arm is built from the true records of exactly these parameters (checked
+        # with the reference model, away from q = 0).
+        q = np.array([0.3, -0.5, 0.7, 0.2, 0.05])
+        want_g = ReferenceArm(true_assembly(nominal, errors)).gravity(q)
+        np.testing.assert_allclose(sim.sim.arm.robot.gravity(q), want_g, rtol=0, atol=1e-9)
+        # Every module announces its nominal blob.
+        assert spin_until(executor, lambda: len(blobs) == 5, 20.0), sorted(blobs)
+        assert [codec.decode(blobs[k]) for k in range(5)] == [codec.quantize(m)
+                                                              for m in nominal.modules]
+        # 300 simulated periods of the arm without a controller.
+        assert spin_until(executor, lambda: len(states) >= 300, 60.0), len(states)
+        moved = max(float(np.max(np.abs(s[:4]))) for s in states)
+        if seed < 0:
+            assert moved < 1e-9
+        else:
+            assert moved > 1e-6
+        assert abs(states[-1][4]) > 1e-4  # time ran: the prismatic joint moved either way
+    finally:
+        executor.shutdown()
+        for node in (sim, probe):
+            node.destroy_node()
