@@ -5,7 +5,13 @@ modrobot_sim:
     assembly: ""                  # assembly file; empty = the installed config/assemblies/paper_babac.yaml
     rate_hz: 1000.0               # simulation and joint_states rate, Hz
     substep_us: 100.0             # RK4 sub-step, us (FJ/m ~ 2e3 1/s makes the arm stiff)
-    command_timeout_ms: 50.0      # no command for this long: zero torque, ms
+    command_lifetime_ms: 20.0     # a module applies a command for at most this long (plant time), ms
+    safe_action: hold             # then: hold (its encoder, last command as feed-forward) | brake | limp (zero torque)
+    safe_actions: ['']            # per module in bus order, overriding safe_action ('' = safe_action)
+    hold_kp: 200.0                # stiffness of a module's hold, N m/rad or N/m
+    hold_kd: 3.0                  # damping of a module's hold, N m s/rad or N s/m
+    rt_priority: 50               # SCHED_FIFO priority of the simulation cycle, 0: normal scheduling
+    lock_memory: true             # mlockall when rt_priority > 0
     sigma_q: 0.0                  # measurement noise on q, rad or m (the paper: 0.03)
     sigma_dq: 0.0                 # measurement noise on dq, rad/s or m/s (the paper: 0.03)
     sigma_u: 0.0                  # input disturbance, N m or N (the paper: 0.3)

@@ -146,6 +146,8 @@ class ModuleFirmware:
         self.joint_state = (0.0, 0.0, 0.0)
         self.effort_command = 0.0
         self.effort_time = -float("inf")
+        #: EFFORT frames accepted so far (the module set hands out each new one once).
+        self.effort_count = 0
         self.on_effort: Callable[[float], None] | None = None
         self._fingerprints: dict[bytes, int] = {}
 
@@ -364,6 +366,7 @@ class ModuleFirmware:
             return False
         self.effort_command = effort
         self.effort_time = now
+        self.effort_count += 1
         if self.on_effort is not None:
             self.on_effort(effort)
         return True
@@ -512,6 +515,7 @@ class CanModuleSet:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.firmwares: list[ModuleFirmware] = []
+        self._handed_out: dict[int, int] = {}  # id(firmware) -> effort_count handed out
         self._wired: tuple[list[int], list[int]] | None = None
         self._base_line = SimulatedEnableLine(base=True)
         self.error: BusError | None = None
@@ -753,6 +757,19 @@ class CanModuleSet:
         with self._lock:
             return np.array([fw.effort_command if timeout is None or now - fw.effort_time <= timeout
                              else 0.0 for fw in self.firmwares])
+
+    def new_efforts(self) -> list[tuple[int, float]]:
+        """``(position, effort)`` of each module that received an effort command since
+        the previous call (the latest command of each): what the modules' own
+        command lifetime starts from (:class:`~modrobot_ros.simulation.ModuleDrives`)."""
+        out = []
+        with self._lock:
+            for i, fw in enumerate(self.firmwares):
+                if fw.effort_count != self._handed_out.get(id(fw)):
+                    self._handed_out[id(fw)] = fw.effort_count
+                    if fw.effort_count:
+                        out.append((i, fw.effort_command))
+        return out
 
     def node_ids(self) -> list[int | None]:
         """Each module's node id by position (None while it has none)."""

@@ -17,9 +17,19 @@ on dq (rad, m, rad/s, m/s) and an input disturbance ``sigma_u`` (N·m, N)
 drawn once per :meth:`SimulatedArm.step` and held, like the command.
 
 The simulation has no joint end stops: limits are the controller's business.
+
+The modules' own command handling (:class:`ModuleDrives`): each module applies
+the last effort command it received for at most its command lifetime, then
+takes its safe action on its own (``hold``, ``brake`` or ``limp``) until a new
+command arrives, as a real drive's firmware does (docs/realtime.md).
 """
 
 from __future__ import annotations
+
+import dataclasses
+import enum
+import math
+from typing import Callable, Sequence
 
 import numpy as np
 
@@ -68,12 +78,26 @@ class SimulatedArm:
         self.tau_applied = np.zeros(self.robot.nq)
         self.time = 0.0
 
-    def _ddq(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray) -> np.ndarray:
-        return self.robot.forward_dynamics(q, dq, tau, data=self._data)
+    def _ddq(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
+             locked: np.ndarray | None = None) -> np.ndarray:
+        if locked is None:
+            return self.robot.forward_dynamics(q, dq, tau, data=self._data)
+        # Braked joints are locked (dq = ddq = 0 there): the free joints move under
+        # M_ff ddq_f = (tau - C dq - g - F dq)_f, the brakes take the rest.
+        free = ~locked
+        ddq = np.zeros(self.robot.nq)
+        if free.any():
+            bias = self.robot.inverse_dynamics(q, dq, np.zeros(self.robot.nq), data=self._data)
+            m = self.robot.mass_matrix(q, data=self._data)
+            ddq[free] = np.linalg.solve(m[np.ix_(free, free)], (tau - bias)[free])
+        return ddq
 
-    def step(self, tau: np.ndarray, dt: float) -> None:
+    def step(self, tau: np.ndarray, dt: float, *, servo: "Servo | None" = None) -> None:
         """Apply ``tau`` (plus the input disturbance), held for ``dt`` seconds.
 
+        :param servo: the modules' own control, evaluated at the start of every
+            sub-step (a drive's fast inner loop): it returns the effort of each
+            joint it controls and which joints are braked; see :class:`ModuleDrives`.
         :raises ModelError: if ``tau`` has the wrong size or is not finite;
             the state is then unchanged.
         """
@@ -85,14 +109,19 @@ class SimulatedArm:
         count = max(1, int(round(dt / self.substep)))
         h = dt / count
         q, dq = self.q, self.dq
+        commanded, locked = tau, None
         try:
             for _ in range(count):
-                k1q, k1v = dq, self._ddq(q, dq, tau)
+                if servo is not None:
+                    tau, locked = servo(q, dq, commanded)
+                    if locked is not None:
+                        dq = np.where(locked, 0.0, dq)
+                k1q, k1v = dq, self._ddq(q, dq, tau, locked)
                 k2q, k2v = dq + 0.5 * h * k1v, self._ddq(q + 0.5 * h * k1q, dq + 0.5 * h * k1v,
-                                                        tau)
+                                                        tau, locked)
                 k3q, k3v = dq + 0.5 * h * k2v, self._ddq(q + 0.5 * h * k2q, dq + 0.5 * h * k2v,
-                                                        tau)
-                k4q, k4v = dq + h * k3v, self._ddq(q + h * k3q, dq + h * k3v, tau)
+                                                        tau, locked)
+                k4q, k4v = dq + h * k3v, self._ddq(q + h * k3q, dq + h * k3v, tau, locked)
                 q = q + (h / 6.0) * (k1q + 2 * k2q + 2 * k3q + k4q)
                 dq = dq + (h / 6.0) * (k1v + 2 * k2v + 2 * k3v + k4v)
             diverged = not (np.all(np.isfinite(q)) and np.all(np.isfinite(dq)))
@@ -112,3 +141,158 @@ class SimulatedArm:
         if self.sigma_dq > 0.0:
             dq += self._rng.normal(0.0, self.sigma_dq, self.robot.nq)
         return q, dq
+
+
+#: ``servo(q, dq, commanded) -> (effort, locked)``: the modules' own control in a sub-step.
+Servo = Callable[[np.ndarray, np.ndarray, np.ndarray], tuple[np.ndarray, "np.ndarray | None"]]
+
+
+class SafeAction(str, enum.Enum):
+    """What a module does on its own when its command lifetime has expired.
+
+    In CiA 402 terms this is the drive's reaction to a lost connection (object
+    0x6007, abort connection option code) and the fault reaction (0x605E).
+    """
+
+    HOLD = "hold"    # position hold on the module's own encoder, plus the last command
+    BRAKE = "brake"  # the joint is locked
+    LIMP = "limp"    # zero torque (friction only)
+
+
+#: Default command lifetime of a module, s: 20 control periods at 1 kHz.
+DEFAULT_LIFETIME = 0.020
+
+
+@dataclasses.dataclass(frozen=True)
+class DriveSafety:
+    """One module's command lifetime and safe action (its firmware settings).
+
+    :ivar lifetime_s: a command is applied for at most this long (on the
+        module's own clock, the plant's time) after it arrived; then the safe
+        action takes over until the next command.
+    :ivar action: the :class:`SafeAction` (default ``hold``: keeps a
+        gravity-loaded arm up).
+    :ivar hold_kp: stiffness of the hold, N·m/rad or N/m.
+    :ivar hold_kd: damping of the hold, N·m·s/rad or N·s/m.
+
+    ``hold`` applies ``tau_last + hold_kp (q_hold - q) - hold_kd dq`` in the
+    drive's fast loop (every sub-step of the simulation), clipped to the
+    module's effort limit: ``q_hold`` is the module's own position when the
+    lifetime expired and ``tau_last`` its last command, which, while a
+    controller holds or moves slowly, is the gravity torque the joint carries;
+    the PD part takes up what that torque misses. ``brake`` locks the joint
+    at once; ``limp`` applies zero torque.
+    """
+
+    lifetime_s: float = DEFAULT_LIFETIME
+    action: SafeAction = SafeAction.HOLD
+    hold_kp: float = 200.0
+    hold_kd: float = 3.0
+
+    def __post_init__(self) -> None:
+        try:
+            object.__setattr__(self, "action", SafeAction(self.action))
+        except ValueError as err:
+            raise ModelError(f"safe action (={self.action!r}) must be one of "
+                             f"{', '.join(a.value for a in SafeAction)}") from err
+        for name in ("lifetime_s", "hold_kp", "hold_kd"):
+            value = getattr(self, name)
+            if isinstance(value, bool) or not isinstance(value, (int, float)) \
+                    or not math.isfinite(value) or value < 0 or (name == "lifetime_s"
+                                                                 and value == 0):
+                raise ModelError(f"{name} (={value!r}) must be finite and "
+                                 f"{'> 0' if name == 'lifetime_s' else '>= 0'}")
+            object.__setattr__(self, name, float(value))
+
+
+class ModuleDrives:
+    """The modules' command handling on a :class:`SimulatedArm`: lifetime and safe action.
+
+    A module applies the last command it received while it is younger than
+    its lifetime; after that it takes its safe action until a new command
+    arrives. A module that never received a command (power-up) is in its safe
+    action from the start, holding where it is with no feed-forward. The clock
+    is the plant's (:attr:`SimulatedArm.time`): the module's own, which is also
+    what a stalled simulator stops.
+
+    :param arm: the plant. :param safety: one :class:`DriveSafety` for all
+        modules, or one per joint.
+    """
+
+    def __init__(self, arm: SimulatedArm, safety: DriveSafety | Sequence[DriveSafety] = DriveSafety()
+                 ) -> None:
+        n = arm.robot.nq
+        settings = [safety] * n if isinstance(safety, DriveSafety) else list(safety)
+        if len(settings) != n:
+            raise ModelError(f"{len(settings)} drive safety settings for {n} modules")
+        self.arm = arm
+        self.settings = settings
+        self._lifetime = np.array([c.lifetime_s for c in settings])
+        self._kp = np.array([c.hold_kp for c in settings])
+        self._kd = np.array([c.hold_kd for c in settings])
+        self._hold_mask = np.array([c.action is SafeAction.HOLD for c in settings])
+        self._brake_mask = np.array([c.action is SafeAction.BRAKE for c in settings])
+        self._limits = np.array([j.effort_max for j in arm.robot.dh.joints])
+        self.command = np.zeros(n)
+        self.command_time = np.full(n, -np.inf)  # plant time of each module's last command
+        self.safe = np.zeros(n, dtype=bool)       # in its safe action now
+        self.q_hold = arm.q.copy()
+        self.tau_hold = np.zeros(n)
+        #: ``(plant time, module index, entered)`` of each change into/out of the safe action.
+        self.events: list[tuple[float, int, bool]] = []
+
+    def receive(self, effort: np.ndarray | float, index: int | None = None) -> None:
+        """A command arrived: for every module (``index`` None) or for module ``index``."""
+        t = self.arm.time
+        if index is None:
+            self.command[:] = effort
+            self.command_time[:] = t
+        else:
+            self.command[index] = effort
+            self.command_time[index] = t
+
+    @property
+    def commanded(self) -> bool:
+        """Does any module hold a live command (younger than its lifetime)?"""
+        return bool(np.any(self.arm.time - self.command_time <= self._lifetime))
+
+    def _update_modes(self) -> None:
+        expired = self.arm.time - self.command_time > self._lifetime + 1e-12
+        entering = expired & ~self.safe
+        leaving = self.safe & ~expired
+        if entering.any():
+            self.q_hold[entering] = self.arm.q[entering]
+            # The last command, or nothing at power-up.
+            self.tau_hold[entering] = np.where(np.isfinite(self.command_time[entering]),
+                                               self.command[entering], 0.0)
+        for k in np.flatnonzero(entering | leaving):
+            self.events.append((self.arm.time, int(k), bool(entering[k])))
+        self.safe = expired
+
+    def _servo(self, q: np.ndarray, dq: np.ndarray, commanded: np.ndarray
+               ) -> tuple[np.ndarray, np.ndarray | None]:
+        safe = self.safe
+        hold = np.clip(self.tau_hold + self._kp * (self.q_hold - q) - self._kd * dq,
+                       -self._limits, self._limits)
+        tau = np.where(safe, np.where(self._hold_mask, hold, 0.0), commanded)
+        locked = safe & self._brake_mask
+        return tau, (locked if locked.any() else None)
+
+    def step(self, dt: float) -> None:
+        """Advance the arm by ``dt`` with each module's command or safe action.
+
+        :raises ModelError: as :meth:`SimulatedArm.step` (the state is then unchanged).
+        """
+        self._update_modes()
+        if not self.safe.any():
+            self.arm.step(self.command, dt)
+        else:
+            self.arm.step(np.where(self.safe, 0.0, self.command), dt, servo=self._servo)
+
+    def describe(self, k: int) -> str:
+        """What module ``k`` does in its safe action, for a log line."""
+        c = self.settings[k]
+        if c.action is SafeAction.HOLD:
+            return (f"holding at {self.q_hold[k]:.4f} with {self.tau_hold[k]:.3f} "
+                    f"feed-forward")
+        return "braked" if c.action is SafeAction.BRAKE else "limp (zero torque)"

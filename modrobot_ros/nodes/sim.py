@@ -7,8 +7,8 @@ It loads an assembly file and then plays two roles:
   ``modrobot/bus/announce``, in bus order (the enable line gives positions);
 * **the arm**: :class:`~modrobot_ros.simulation.SimulatedArm` integrates the
   true dynamics, applies the effort commands of ``effort_controller/commands``
-  (``std_msgs/Float64MultiArray``, model joint order; zero torque when none
-  arrived within ``command_timeout_ms``) and publishes ``joint_states`` at
+  (``std_msgs/Float64MultiArray``, model joint order; see the modules' command
+  lifetime below) and publishes ``joint_states`` at
   ``rate_hz``. ``~/true_joint_states`` carries the noise-free state.
 
 Stamps are simulation time: the wall-clock start plus the simulated time, so
@@ -21,10 +21,19 @@ previous cycle: when a cycle is due and that answer has not arrived yet, the
 step waits for it (at most ``lockstep_timeout_ms``, then it goes on with the
 previous command and warns). Simulated time then runs slower than the wall
 clock if the loop through DDS takes longer than a period; the stamps stay
-exact. While no controller is commanding (none within
-``command_timeout_ms``) the simulation runs freely. With ``lockstep: false``
+exact. While no module holds a live command (all past their command
+lifetime) the simulation runs freely. With ``lockstep: false``
 every cycle applies whatever command arrived last, which adds one to two
 periods of loop delay through DDS and the executors.
+
+The modules hold the arm on their own (:class:`~modrobot_ros.simulation.ModuleDrives`):
+each applies an effort command for at most ``command_lifetime_ms`` of plant
+time, then takes its safe action (``safe_action``, per module
+``safe_actions``: ``hold`` on its own encoder with its last command as
+feed-forward, ``brake`` or ``limp``) until the next command. Each change is
+logged and published on ``~/drives`` (``diagnostic_msgs/DiagnosticArray``, one
+status per module: WARN while in its safe action, with ``hold_position``).
+Before its first command a module is in its safe action too (power-up).
 
 ``~/command`` (``modrobot_msgs/SimCommand``) unplugs and plugs modules at
 runtime, corrupts and repairs blobs and resets the arm.
@@ -35,8 +44,8 @@ Behind CAN (``bus: can``) the modules are CAN firmware instead
 announces on topics nor publishes ``joint_states`` nor subscribes to effort
 commands. The bus master (``modrobot_can_bridge``) drives it: each SYNC
 steps the arm by 1/``rate_hz`` with the effort commands the modules received
-since the previous SYNC (zero for a module without a command for
-``command_timeout_ms``), and the modules answer with the measured joint state.
+(each module's command lifetime and safe action as over topics), and the
+modules answer with the measured joint state.
 ``~/true_joint_states`` carries the noise-free state of each SYNC, stamped
 with the time the first SYNC arrived plus k/``rate_hz`` for the k-th: the
 bridge's lockstep stamps up to the constant latency of that first SYNC
@@ -47,6 +56,7 @@ the master). SYNC frames are handled in the module set's thread; a lock keeps
 
 from __future__ import annotations
 
+import dataclasses
 import threading
 import time
 
@@ -55,6 +65,7 @@ from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from rclpy.time import Time
+from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus, KeyValue
 from sensor_msgs.msg import JointState
 from std_msgs.msg import Empty, Float64MultiArray
 
@@ -63,14 +74,19 @@ from modrobot_msgs.srv import SimCommand
 from modrobot_ros.bus.topics import ANNOUNCE_QOS, ANNOUNCE_TOPIC, REQUEST_QOS, REQUEST_TOPIC
 from modrobot_ros.can_firmware import CanModuleSet
 from modrobot_ros.errors import ModRobotError
-from modrobot_ros.nodes.common import declare, run_node
+from modrobot_ros.nodes.common import declare, run_node, start_realtime
 from modrobot_ros.yaml_paths import default_assembly_path
 from modrobot_ros.plant import PlantErrors
+from modrobot_ros.realtime import DEFAULT_RT_PRIORITY, GcPacer, check_priority
 from modrobot_ros.sim_bus import SimBus
+from modrobot_ros.simulation import DEFAULT_LIFETIME, DriveSafety, ModuleDrives, SafeAction
 
 #: joint_states: reliable, shallow; a controller may subscribe best effort.
 STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        history=HistoryPolicy.KEEP_LAST)
+#: ~/drives: every change of a module's command state, none lost.
+DRIVES_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
+                        history=HistoryPolicy.KEEP_LAST)
 #: Effort commands: only the newest matters.
 COMMAND_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.BEST_EFFORT,
                          history=HistoryPolicy.KEEP_LAST)
@@ -87,8 +103,25 @@ class SimNode(Node):
                            "config/assemblies/paper_babac.yaml") or default_assembly_path()
         rate_hz = declare(self, "rate_hz", 1000.0, "simulation and joint_states rate, Hz")
         substep_us = declare(self, "substep_us", 100.0, "RK4 integration sub-step, µs")
-        timeout_ms = declare(self, "command_timeout_ms", 50.0,
-                             "apply zero torque when no command arrived for this long, ms")
+        lifetime_ms = declare(self, "command_lifetime_ms", DEFAULT_LIFETIME * 1e3,
+                              "each module applies a command for at most this long (plant "
+                              "time), then takes its safe action, ms")
+        safe_action = declare(self, "safe_action", SafeAction.HOLD.value,
+                              "what a module does when its command lifetime expires: hold "
+                              "(position hold on its encoder with its last command), brake "
+                              "(joint locked) or limp (zero torque)")
+        safe_actions = declare(self, "safe_actions", [""],
+                               "per-module safe action in bus order, overriding safe_action "
+                               "(empty entries and missing modules use safe_action)")
+        hold_kp = declare(self, "hold_kp", DriveSafety.hold_kp,
+                          "stiffness of a module's hold, N m/rad or N/m")
+        hold_kd = declare(self, "hold_kd", DriveSafety.hold_kd,
+                          "damping of a module's hold, N m s/rad or N s/m")
+        rt_priority = declare(self, "rt_priority", DEFAULT_RT_PRIORITY,
+                              "SCHED_FIFO priority of the simulation cycle's process, 0: "
+                              "normal scheduling (docs/realtime.md)")
+        lock_memory = declare(self, "lock_memory", True,
+                              "lock the process's memory (mlockall) when rt_priority > 0")
         sigma_q = declare(self, "sigma_q", 0.0, "std of measurement noise on q, rad or m")
         sigma_dq = declare(self, "sigma_dq", 0.0, "std of measurement noise on dq, rad/s or m/s")
         sigma_u = declare(self, "sigma_u", 0.0, "std of the input disturbance, N m or N")
@@ -119,7 +152,8 @@ class SimNode(Node):
                               "bound of each part angle and inertia-axis error, rad")
         # Validate once, failing at start-up with the parameter's name.
         for name, value in (("rate_hz", rate_hz), ("substep_us", substep_us),
-                            ("command_timeout_ms", timeout_ms), ("heartbeat_period_s", heartbeat),
+                            ("command_lifetime_ms", lifetime_ms),
+                            ("heartbeat_period_s", heartbeat),
                             ("lockstep_timeout_ms", lockstep_timeout_ms),
                             ("can_bitrate", can_bitrate)):
             if not value > 0:
@@ -127,15 +161,25 @@ class SimNode(Node):
         if bus not in ("topics", "can"):
             raise ValueError(f"parameter bus (={bus!r}) must be topics or can")
         self.bus = bus
+        self.rt_priority = check_priority(rt_priority)
+        self.lock_memory = bool(lock_memory)
+        names = [safe_action] + [a for a in safe_actions if a]
+        try:
+            self._safety = DriveSafety(lifetime_s=lifetime_ms * 1e-3, action=safe_action,
+                                       hold_kp=hold_kp, hold_kd=hold_kd)
+            self._safe_actions = [SafeAction(a) if a else None for a in safe_actions]
+        except ValueError as err:
+            raise ValueError(f"parameter safe_action/safe_actions (={names}): {err}; use "
+                             f"{', '.join(a.value for a in SafeAction)}") from err
+        except ModRobotError as err:
+            raise ValueError(f"parameter {err}") from err
         self.sim = SimBus.from_file(assembly, substep=substep_us * 1e-6, sigma_q=sigma_q,
                                     sigma_dq=sigma_dq, sigma_u=sigma_u, seed=seed,
                                     plant=PlantErrors(seed=plant_seed, mass_error=plant_mass,
                                                       position_error_m=plant_position,
                                                       angle_error_rad=plant_angle))
         self.dt = 1.0 / rate_hz
-        self.command_timeout = timeout_ms * 1e-3
-        self._last_command: np.ndarray | None = None
-        self._last_command_time = -np.inf
+        self.drives = self._make_drives()
         # Lockstep bookkeeping: a command arrived since the last published state;
         # a cycle is due and waits for that command.
         self._answered = False
@@ -144,6 +188,7 @@ class SimNode(Node):
         self._start_ns = self.get_clock().now().nanoseconds
         self._steps = 0
         self._true_pub = self.create_publisher(JointState, "~/true_joint_states", STATE_QOS)
+        self._drives_pub = self.create_publisher(DiagnosticArray, "~/drives", DRIVES_QOS)
         self.create_service(SimCommand, "~/command", self._on_sim_command)
         self.modules: CanModuleSet | None = None
         if self.bus == "can":
@@ -163,8 +208,77 @@ class SimNode(Node):
         self.get_logger().info(
             f"simulating {self.sim.describe()} from {assembly} at {rate_hz:g} Hz "
             f"(sub-step {substep_us:g} µs, noise σq={sigma_q:g} σdq={sigma_dq:g} σu={sigma_u:g}, "
-            f"{mode})")
+            f"{mode}); modules: command lifetime {lifetime_ms:g} ms, then "
+            f"{self._describe_actions()}")
+        self._gc = GcPacer()
         self._announce()
+
+    def start_realtime(self) -> None:
+        """The process-wide real-time settings (``main()`` calls this)."""
+        start_realtime(self, self.rt_priority, self.lock_memory, self._gc)
+
+    # --- the modules' own command handling -----------------------------------
+    def _make_drives(self) -> ModuleDrives:
+        """The modules' command lifetime and safe action, per bus position."""
+        per_module = []
+        for k in range(self.sim.nq):
+            action = self._safe_actions[k] if k < len(self._safe_actions) else None
+            per_module.append(self._safety if action is None
+                              else dataclasses.replace(self._safety, action=action))
+        return ModuleDrives(self.sim.arm, per_module)
+
+    def _describe_actions(self) -> str:
+        actions = [d.action.value for d in self.drives.settings]
+        if len(set(actions)) == 1:
+            return f"{actions[0]} (every module)"
+        return "[" + ", ".join(actions) + "] by bus position"
+
+    def _drives(self) -> ModuleDrives:
+        """The drives of the current arm (rebuilt after a reset, a plug or an unplug)."""
+        if self.drives.arm is not self.sim.arm:
+            self.drives = self._make_drives()
+        return self.drives
+
+    def _log_drive_events(self) -> None:
+        events, self.drives.events = self.drives.events, []
+        if not events:
+            return
+        names = self.sim.joint_names
+        entered = [k for _, k, e in events if e]
+        left = [k for _, k, e in events if not e]
+        log = self.get_logger()
+        if entered:
+            t = events[0][0]
+            what = "; ".join(f"{names[k]} {self.drives.describe(k)}" for k in entered)
+            log.warn(f"t={t:.3f} s: no command for {self._safety.lifetime_s * 1e3:g} ms: {what}",
+                     throttle_duration_sec=1.0)
+        if left:
+            log.info(f"commands resumed for {', '.join(names[k] for k in left)}",
+                     throttle_duration_sec=1.0)
+        self._publish_drives()
+
+    def _publish_drives(self) -> None:
+        """~/drives (diagnostic_msgs/DiagnosticArray): each module's command state."""
+        d = self.drives
+        statuses = []
+        for k, name in enumerate(self.sim.joint_names):
+            safe = bool(d.safe[k])
+            statuses.append(DiagnosticStatus(
+                level=DiagnosticStatus.WARN if safe else DiagnosticStatus.OK,
+                name=f"modrobot_sim: {name} drive", hardware_id=f"position {k}",
+                message=d.describe(k) if safe else "commanded",
+                values=[KeyValue(key="safe_action", value=d.settings[k].action.value),
+                        KeyValue(key="in_safe_action", value=str(safe).lower()),
+                        KeyValue(key="hold_position", value=repr(float(d.q_hold[k]))),
+                        KeyValue(key="hold_effort", value=repr(float(d.tau_hold[k]))),
+                        KeyValue(key="plant_time", value=repr(float(d.arm.time)))]))
+        msg = DiagnosticArray(status=statuses)
+        msg.header.stamp = self.get_clock().now().to_msg()
+        try:
+            self._drives_pub.publish(msg)
+        except _rclpy.RCLError:
+            if self.context.ok():
+                raise
 
     # --- behind CAN ----------------------------------------------------------
     def _start_can(self, interface: str, channel: str, bitrate: int, heartbeat: float) -> None:
@@ -194,12 +308,13 @@ class SimNode(Node):
                 self.sync_epoch_ns = now_ns
             stamp = Time(nanoseconds=self.sync_epoch_ns + int(round(self._syncs * self.dt * 1e9)))
             self._syncs += 1
-            tau = self.modules.efforts(timeout=self.command_timeout)
-            if tau.shape != (self.sim.nq,):
+            drives = self._drives()
+            for position, effort in self.modules.new_efforts():
                 # The modules changed and the set has not followed yet: its next
-                # frame does (sync), until then no module holds a command.
-                tau = np.zeros(self.sim.nq)
-            self._advance(tau)
+                # frame does (sync); until then a module past the arm's end is ignored.
+                if position < self.sim.nq:
+                    drives.receive(effort, position)
+            self._advance()
             q, dq = self.sim.arm.measure()
             effort = self.sim.arm.tau_applied.copy()
             self._sample = (q, dq, effort)
@@ -241,16 +356,14 @@ class SimNode(Node):
                 f"ignoring effort command with {tau.size} entries (need {self.sim.nq} finite "
                 f"values)", throttle_duration_sec=1.0)
             return
-        self._last_command = tau
-        self._last_command_time = time.monotonic()
+        self._drives().receive(tau)
         self._answered = True
         if self._due_since is not None:
             self._step()
 
     def _on_cycle(self) -> None:
         now = time.monotonic()
-        commanding = now - self._last_command_time <= self.command_timeout
-        if self.lockstep and commanding and not self._answered:
+        if self.lockstep and self._drives().commanded and not self._answered:
             if self._due_since is None:
                 self._due_since = now  # the step happens when the answer arrives
                 return
@@ -265,12 +378,7 @@ class SimNode(Node):
     def _step(self) -> None:
         self._due_since = None
         self._answered = False
-        if (self._last_command is not None
-                and time.monotonic() - self._last_command_time <= self.command_timeout):
-            tau = self._last_command
-        else:
-            tau = np.zeros(self.sim.nq)
-        self._advance(tau)
+        self._advance()
         stamp = Time(nanoseconds=self._start_ns + int(round(self.sim.arm.time * 1e9))).to_msg()
         q, dq = self.sim.arm.measure()
         names = self.sim.joint_names
@@ -281,14 +389,20 @@ class SimNode(Node):
                                           position=self.sim.arm.q.tolist(),
                                           velocity=self.sim.arm.dq.tolist(), effort=effort))
 
-    def _advance(self, tau: np.ndarray) -> None:
-        """Step the arm by one period with ``tau``; a step that fails resets the arm."""
+    def _advance(self) -> None:
+        """Step the arm by one period with the modules' commands or safe actions; a
+        step that fails resets the arm (and its drives)."""
+        drives = self._drives()
         try:
-            self.sim.arm.step(tau, self.dt)
+            drives.step(self.dt)
         except ModRobotError as err:
             self.get_logger().error(f"simulation step failed, resetting the arm: {err}")
             self.sim.arm.reset()
+            self.drives = self._make_drives()
         self._steps += 1
+        if drives.events:
+            self._log_drive_events()
+        self._gc.cycle()
 
     # --- runtime changes ---------------------------------------------------
     def _on_sim_command(self, request: SimCommand.Request, response: SimCommand.Response):
@@ -317,8 +431,8 @@ class SimNode(Node):
                 response.message = "arm reset to rest at zero"
             else:
                 raise ValueError(f"unknown command {request.command}")
+            self.drives = self._make_drives()  # a new arm, or the clock back at 0
             response.success = True
-            self._last_command = None
             self.get_logger().info(response.message)
             self._announce()
         except (ModRobotError, ValueError) as err:
