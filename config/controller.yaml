@@ -11,7 +11,10 @@ modrobot_controller:
     kd: [30.0]
     rate_hz: 1000.0                # Hz; the gain check uses the period 1/rate_hz
     effort_limits: []              # N m or N; empty = the modules' effort_max
-    state_timeout_ms: 50.0         # ms; older joint states give zero effort
+    state_timeout_ms: 50.0         # ms; older joint states are stale: IDLE, see safe_command
     hold_gravity: true             # safe states with a trustworthy q apply g(q)
     check_delay_steps: 1           # loop delay assumed by the gain check, periods
     trigger: joint_state           # joint_state: one command per state at once | timer: every 1/rate_hz
+    safe_command: none            # none: send nothing, the modules' safe action holds the arm | zero: zero effort
+    rt_priority: 50                # SCHED_FIFO priority of this process, 0: normal scheduling (docs/realtime.md)
+    lock_memory: true              # mlockall when rt_priority > 0

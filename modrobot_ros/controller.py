@@ -19,21 +19,33 @@ Time is passed in explicitly, in seconds:
 
 States (numbered as ``modrobot_msgs/ControllerState``):
 
-* IDLE: no model, or the model does not match the bus (never computed from);
-* HOLDING: servo to a fixed hold position with zero velocity reference. The
-  safety cases that are not faults (stale, missing or mismatched joint
-  states, non-finite values) are also reported as HOLDING, with the reason in
-  the message: they drop the reference and the next valid joint state holds
-  at the measured position. A joint state stamped earlier than the previous
-  one (a reset simulation) also drops the reference and holds at once;
+* IDLE: not commanding from a measurement: no model, a model that does not
+  match the bus (never computed from), or no fresh joint state (none yet, or
+  the latest older than ``state_timeout_ms``). With ``safe_command: none``
+  (the default) nothing is published then, so each module's own command
+  lifetime expires and its safe action holds the arm (docs/realtime.md); with
+  ``zero`` zero effort is published;
+* HOLDING: servo to a fixed hold position with zero velocity reference,
+  entered only from a valid joint state (so a user who waits for HOLDING can
+  send a reference at once). The safety cases of a state that arrived but
+  cannot be used (mismatched joint names, non-finite values) are also
+  reported as HOLDING, with the reason in the message: they drop the
+  reference and the next valid joint state holds at the measured position. A
+  joint state stamped earlier than the previous one (a reset simulation), and
+  one received more than ``state_timeout_ms`` after the previous one (this
+  process or the states stalled, e.g. a frozen controller that resumed), also
+  drop the reference and hold at the measured position at once;
 * TRACKING: following a reference (``move_to`` or ``set_trajectory``); once
   the reference has ended it keeps tracking its final point;
-* FAULT: zero effort, for this model, until a new model is set: the gain
+* FAULT: no command (or zero effort, see ``safe_command``), for this model,
+  until a new model is set: the gain
   check failed or the per-joint gains or effort limits do not fit the model.
 
 Safety rules (every case below is also a distinct :class:`Reason`):
 
-* zero effort with no model, with a model that the bus status contradicts
+* no command (``safe_command: none``, the default: the modules' own safe
+  action holds the arm) or zero effort (``zero``) with no model, with a
+  model that the bus status contradicts
   (never even g(q) from it), with joint names that are not exactly the
   model's set, with a non-finite or missing q, with stale joint states
   (a stale q cannot be trusted), and in FAULT;
@@ -64,6 +76,7 @@ import pinocchio as pin
 from modrobot_ros.control import ControlLaw, check_gains, gain_vector, hold_effort
 from modrobot_ros.errors import ModelError, ValidationError
 from modrobot_ros.model import RobotModel
+from modrobot_ros.realtime import DEFAULT_RT_PRIORITY, check_priority
 from modrobot_ros.trajectory import PiecewiseQuintic, TrajectoryPoint, quintic
 
 
@@ -77,6 +90,10 @@ def _float_tuple(name: str, value: Sequence[float]) -> tuple[float, ...]:
 
 #: When the controller computes: on every joint state, or on its own timer.
 TRIGGERS = ("joint_state", "timer")
+#: What it sends in a safe state: nothing (the modules hold) or zero effort.
+SAFE_COMMANDS = ("none", "zero")
+#: The end of a safe state's message with ``safe_command: none``.
+NO_COMMAND = "; no command (the modules' safe action holds the arm)"
 
 
 @dataclass(frozen=True)
@@ -104,7 +121,17 @@ class ControllerConfig:
         state, at once (the state's period then bounds the loop delay, and a
         lockstep simulator applies it within the same cycle); ``"timer"``:
         compute every 1/rate_hz with the latest state. Either way a watchdog
-        at rate_hz sends zero effort when states go stale.
+        thread at rate_hz takes the safe state when states go stale.
+    :ivar safe_command: what the controller sends in every safe state in which
+        it computes no effort from the arm (no model, bus mismatch, FAULT,
+        stale or unusable joint states): ``"none"`` (nothing: each module's
+        command lifetime expires and it takes its own safe action, by default
+        holding its position) or ``"zero"`` (zero effort, which the modules
+        apply: the arm goes limp).
+    :ivar rt_priority: SCHED_FIFO priority of the control loop's process, 0
+        for normal scheduling (:mod:`modrobot_ros.realtime`); refused by the OS,
+        it warns once and runs at normal priority.
+    :ivar lock_memory: lock the process's memory when ``rt_priority`` > 0.
     :raises ValidationError: naming the field, its value and what is allowed.
     """
 
@@ -117,8 +144,21 @@ class ControllerConfig:
     hold_gravity: bool = True
     check_delay_steps: int = 1
     trigger: str = "joint_state"
+    safe_command: str = "none"
+    rt_priority: int = DEFAULT_RT_PRIORITY
+    lock_memory: bool = True
 
     def __post_init__(self) -> None:
+        if self.safe_command not in SAFE_COMMANDS:
+            raise ValidationError(f"safe_command (={self.safe_command!r}) must be one of "
+                                  f"{', '.join(SAFE_COMMANDS)}")
+        try:
+            object.__setattr__(self, "rt_priority", check_priority(self.rt_priority))
+        except ValueError as err:
+            raise ValidationError(str(err)) from err
+        if not isinstance(self.lock_memory, (bool, np.bool_)):
+            raise ValidationError(f"lock_memory (={self.lock_memory!r}) must be true or false")
+        object.__setattr__(self, "lock_memory", bool(self.lock_memory))
         if self.trigger not in TRIGGERS:
             raise ValidationError(
                 f"trigger (={self.trigger!r}) must be one of {', '.join(TRIGGERS)}")
@@ -176,8 +216,8 @@ class Reason(str, enum.Enum):
     BUS_MISMATCH = "bus_mismatch"    # IDLE: the bus contradicts the model
     BAD_GAINS = "bad_gains"          # FAULT: gains/limits of the wrong size for this model
     UNSTABLE_GAINS = "unstable_gains"  # FAULT: the sampled-loop gain check failed
-    NO_STATE = "no_state"            # HOLDING: model set, no joint state yet
-    STALE = "stale"                  # HOLDING: joint states older than the timeout
+    NO_STATE = "no_state"            # IDLE: model set, no joint state yet
+    STALE = "stale"                  # IDLE: joint states older than the timeout
     JOINT_NAMES = "joint_names"      # HOLDING: names/sizes differ from the model
     NON_FINITE = "non_finite"        # HOLDING: q or dq not finite
     BAD_EFFORT = "bad_effort"        # HOLDING: the law produced a non-finite effort
@@ -447,6 +487,7 @@ class ControllerCore:
         self._last_q: np.ndarray | None = None
         self._last_names: Sequence[str] = ()
         self._received: float | None = None
+        self._gap: float | None = None  # a gap in the joint states not yet re-armed from, s
         self._perm_key: list[str] | None = None
         self._perm: np.ndarray | None = None
         self._state = State.IDLE
@@ -533,7 +574,7 @@ class ControllerCore:
         if not self._bus_matches():
             self._set(State.IDLE, Reason.BUS_MISMATCH, self._bus_message())
         else:
-            self._set(State.HOLDING, Reason.NO_STATE,
+            self._set(State.IDLE, Reason.NO_STATE,
                       f"new configuration {self._configuration_id}; waiting for a joint state")
 
     def clear_model(self, message: str) -> None:
@@ -575,7 +616,7 @@ class ControllerCore:
             if self._fault:
                 self._set(State.FAULT, self._fault_reason, self._fault)
             else:
-                self._set(State.HOLDING, Reason.NO_STATE,
+                self._set(State.IDLE, Reason.NO_STATE,
                           f"bus matches configuration {self._configuration_id}; waiting for a "
                           f"joint state")
 
@@ -674,8 +715,15 @@ class ControllerCore:
         :param q: positions, rad or m. :param dq: velocities, rad/s or m/s.
         :return: the effort and the state, in the model's joint order.
         """
-        self._received = now
+        previous, self._received = self._received, now
         self._last_names = names
+        if previous is not None and (now - previous) * 1e3 > self.config.state_timeout_ms \
+                and self._hold is not None:
+            # No state for longer than the timeout, and the watchdog did not act
+            # (this process was frozen): the reference's time ran on without
+            # the arm, so re-arm at the measured position instead of jumping.
+            self._disarm()
+            self._gap = now - previous
         robot = self._robot
         if robot is None:
             self._last_q = None
@@ -812,10 +860,15 @@ class ControllerCore:
             self._hold = q.copy()
             self._ws.set_hold(self._hold)
             self._reference = None
+            gap, self._gap = self._gap, None
             if back is not None:
                 self._set(State.HOLDING, Reason.TIME_JUMP,
                           f"joint state time went back by {back:.6g} s; holding at the measured "
                           f"position {np.round(q, 6).tolist()}")
+            elif gap is not None:
+                self._set(State.HOLDING, Reason.HOLDING,
+                          f"joint states resumed after {gap * 1e3:.0f} ms; holding at the "
+                          f"measured position {np.round(q, 6).tolist()}")
             else:
                 self._set(State.HOLDING, Reason.HOLDING,
                           f"holding at the measured position {np.round(q, 6).tolist()}")
@@ -824,8 +877,10 @@ class ControllerCore:
     def stale_output(self, now: float) -> ControlOutput:
         """The output when the latest joint state is older than the timeout, or there is none.
 
-        Zero effort (a stale q cannot be trusted, so not even g(q)), of the
-        model's size; the reference is dropped and the next valid joint state
+        IDLE; with ``safe_command: none`` no effort (an empty vector: publish
+        nothing, the modules' own safe action holds the arm), with ``zero``
+        zero effort of the model's size (a stale q cannot be trusted, so not
+        even g(q)), as every safe state that computes nothing (:meth:`_zero`). The reference is dropped and the next valid joint state
         holds at the measured q.
 
         :param now: the controller's monotonic clock, s.
@@ -840,7 +895,7 @@ class ControllerCore:
         if self._fault:
             return self._zero(State.FAULT, self._fault_reason, self._fault)
         reason = Reason.NO_STATE if self._received is None else Reason.STALE
-        return self._zero(State.HOLDING, reason, f"{age}; zero effort")
+        return self._zero(State.IDLE, reason, f"{age}; zero effort")
 
     def is_stale(self, now: float, received: float | None) -> bool:
         """Is a joint state received at ``received`` (None: none) stale at ``now``?
@@ -865,6 +920,15 @@ class ControllerCore:
 
     def _zero(self, state: State, reason: Reason, message: str, *, size: int | None = None,
               q: np.ndarray = _EMPTY, dq: np.ndarray = _EMPTY) -> ControlOutput:
+        """The output of a safe state that computes nothing: zero effort with
+        ``safe_command: zero``; with ``none`` no effort at all (publish nothing; the
+        modules' own safe action holds the arm) and the message says so."""
+        if self.config.safe_command == "none":
+            if not message.endswith(NO_COMMAND):
+                message = message.replace("; zero effort", "") + NO_COMMAND
+            self._set(state, reason, message)
+            return ControlOutput(_EMPTY, state, message, _EMPTY, _EMPTY, _EMPTY, 0.0, q, dq,
+                                 reason)
         self._set(state, reason, message)
         n = self._robot.nq if size is None else size
         return ControlOutput(np.zeros(n), state, message, _EMPTY, _EMPTY, _EMPTY, 0.0, q, dq,

@@ -76,6 +76,11 @@ def three_joint_robot() -> RobotModel:
     return RobotModel(synthesize(Assembly.chain(modules, gravity=[0.0, 0.0, -9.81])))
 
 
+#: For tests that step the controller's clock in jumps longer than state_timeout_ms
+#: (the receive-gap rule, which re-arms after such a jump, has tests of its own).
+PATIENT = dict(state_timeout_ms=1e6)
+
+
 def holding_core(robot: RobotModel, q=Q_GRAV, *, stamp: float = 10.0, **config) -> ControllerCore:
     """A controller with the paper arm, armed (HOLDING) at ``q``."""
     core = ControllerCore(ControllerConfig(**config))
@@ -102,9 +107,18 @@ def min_jerk(q0, qf, t_f, t):
 
 
 def assert_zero(out: ControlOutput, n: int = 5) -> None:
+    """A safe output with ``safe_command: zero``: zero effort of the model's size."""
     assert out.effort.shape == (n,)
     np.testing.assert_array_equal(out.effort, np.zeros(n))
     assert out.message
+
+
+def assert_no_command(out: ControlOutput, n: int = 5) -> None:
+    """A safe output with ``safe_command: none`` (the default): nothing to publish, so
+    the modules' own safe action holds the arm; ``n`` is the size zero effort would have."""
+    assert out.effort.shape == (0,), out.effort
+    assert "no command (the modules' safe action holds the arm)" in out.message
+    assert "zero effort" not in out.message
 
 
 # --- configuration ----------------------------------------------------------
@@ -171,7 +185,7 @@ def test_no_model_gives_zero_of_the_joint_state_size():
     core = ControllerCore()
     out = core.update(0.0, 1.0, NAMES[:3], [0.1, 0.2, 0.3], [0.0, 0.0, 0.0])
     assert out.state is State.IDLE and out.reason is Reason.NO_MODEL
-    assert_zero(out, 3)
+    assert_no_command(out, 3)
     assert "no model" in out.message
 
 
@@ -180,11 +194,24 @@ def test_no_model_and_no_state_gives_nothing_to_publish():
     assert out.state is State.IDLE and out.effort.shape == (0,)
 
 
-def test_before_any_state_a_model_gives_zero_of_its_size(robot):
+def test_before_any_state_a_model_gives_no_command(robot):
+    """IDLE, not HOLDING: nothing is measured, so nothing is held (a user waiting for
+    HOLDING would otherwise send a reference that is refused)."""
     core = ControllerCore()
     core.set_model(robot, CONFIG_ID)
+    assert core.state is State.IDLE and core.reason is Reason.NO_STATE
     out = core.stale_output(1.0)
-    assert out.state is State.HOLDING and out.reason is Reason.NO_STATE
+    assert out.state is State.IDLE and out.reason is Reason.NO_STATE
+    assert out.effort.shape == (0,)  # publish nothing: the modules hold on their own
+    assert "no joint state" in out.message and "safe action" in out.message
+    assert not core.move_to(Q_F, 1.0)[0]
+
+
+def test_before_any_state_zero_safe_command_gives_zero_of_its_size(robot):
+    core = ControllerCore(ControllerConfig(safe_command="zero"))
+    core.set_model(robot, CONFIG_ID)
+    out = core.stale_output(1.0)
+    assert out.state is State.IDLE and out.reason is Reason.NO_STATE
     assert_zero(out)
     assert "no joint state" in out.message
 
@@ -217,10 +244,10 @@ def test_bus_mismatch_gives_zero_never_the_models_output(robot, ref, complete, b
     for dq in (np.zeros(5), np.full(5, math.nan)):
         out = core.update(1.0, 11.0, NAMES, Q_GRAV, dq)
         assert out.state is State.IDLE and out.reason is Reason.BUS_MISMATCH
-        assert_zero(out)
+        assert_no_command(out)
         assert "waiting for a matching model" in out.message
         assert out.q_ref.size == 0
-    assert_zero(core.stale_output(2.0))
+    assert_no_command(core.stale_output(2.0))
     ok, message = core.move_to(Q_F, 1.0)
     assert not ok and "matching model" in message
     # The bus comes back with this model's chain: re-armed at the measured q.
@@ -238,7 +265,7 @@ def test_bus_mismatch_message_names_both_configurations(robot):
     core.set_model(robot, "old-chain")
     out = core.update(0.0, 1.0, NAMES, Q_GRAV, np.zeros(5))
     assert "new-chain" in out.message and "old-chain" in out.message
-    assert_zero(out)
+    assert_no_command(out)
 
 
 def test_model_matching_an_earlier_bus_status_is_used(robot, ref):
@@ -272,7 +299,7 @@ def test_joint_names_or_sizes_not_matching_give_zero(robot, names, n_q, n_dq):
     core = holding_core(robot)
     out = core.update(1.0, 11.0, names, np.full(n_q, 0.1), np.zeros(n_dq))
     assert out.state is State.HOLDING and out.reason is Reason.JOINT_NAMES
-    assert_zero(out)
+    assert_no_command(out)
     assert "names" in out.message
     # The reference is dropped: no goal is accepted until a valid state re-arms.
     assert not core.move_to(Q_F, 1.0)[0]
@@ -285,7 +312,7 @@ def test_non_finite_q_gives_zero(robot, bad):
     q[2] = bad
     out = core.update(1.0, 11.0, NAMES, q, np.zeros(5))
     assert out.reason is Reason.NON_FINITE and "positions" in out.message
-    assert_zero(out)
+    assert_no_command(out)
 
 
 @pytest.mark.parametrize("hold_gravity", [True, False])
@@ -301,14 +328,18 @@ def test_non_finite_dq_holds_against_gravity_or_gives_zero(robot, ref, hold_grav
     np.testing.assert_allclose(out.effort, want, rtol=0, atol=EFFORT_TOL)
 
 
-def test_stale_states_give_zero_and_name_the_age(robot):
-    core = holding_core(robot)
+@pytest.mark.parametrize("safe_command", ["none", "zero"])
+def test_stale_states_stop_commanding_and_name_the_age(robot, safe_command):
+    core = holding_core(robot, safe_command=safe_command)
     core.move_to(Q_F, 1.0)
     assert not core.is_stale(0.049, 0.0) and core.is_stale(0.051, 0.0)
     assert core.is_stale(0.0, None)
     out = core.stale_output(0.25)
-    assert out.state is State.HOLDING and out.reason is Reason.STALE
-    assert_zero(out)
+    assert out.state is State.IDLE and out.reason is Reason.STALE
+    if safe_command == "zero":
+        assert_zero(out)
+    else:
+        assert out.effort.shape == (0,)
     assert "joint states stale for 250 ms" in out.message
     # Fresh states again: the motion was dropped, the arm is held where it is now.
     q_now = Q_GRAV - 0.02
@@ -319,7 +350,7 @@ def test_stale_states_give_zero_and_name_the_age(robot):
 
 def test_stamps_going_back_drop_the_reference_and_hold(robot, ref):
     """A reset simulation restarts its clock: the old reference time base is void."""
-    core = holding_core(robot, q=np.zeros(5), stamp=100.0)
+    core = holding_core(robot, q=np.zeros(5), stamp=100.0, **PATIENT)
     assert core.move_to(Q_F, 1.0)[0]
     core.update(0.5, 100.5, NAMES, np.full(5, 0.05), np.zeros(5))
     out = core.update(0.6, 3.0, NAMES, Q_GRAV, np.zeros(5))
@@ -340,18 +371,18 @@ def test_paper_gains_with_pd_gravity_at_1khz_fault(robot, ref):
     core.set_model(robot, CONFIG_ID)
     out = core.update(0.0, 1.0, NAMES, np.zeros(5), np.zeros(5))
     assert out.state is State.FAULT and out.reason is Reason.UNSTABLE_GAINS
-    assert_zero(out)
+    assert_no_command(out)
     # check_gains names the first unstable joint and the largest stable kd.
     assert "joint_1" in out.message and "largest stable kd" in out.message
     # FAULT stays for this model, whatever the state; goals are refused.
     out = core.update(0.1, 1.1, NAMES, Q_GRAV, np.zeros(5))
     assert out.state is State.FAULT
-    assert_zero(out)
+    assert_no_command(out)
     assert not core.move_to(Q_F, 1.0)[0]
     assert core.stale_output(1.0).state is State.FAULT
     # A new model is checked again (the same gains fail again on it).
     core.set_model(RobotModel(robot.dh), "cfg-2")
-    assert core.state is State.HOLDING
+    assert core.state is State.IDLE and core.reason is Reason.NO_STATE
     out = core.update(0.2, 1.2, NAMES, Q_GRAV, np.zeros(5))
     assert out.state is State.FAULT and "cfg-2" in out.message
 
@@ -374,16 +405,16 @@ def test_per_joint_lists_of_the_wrong_length_fault(robot, config, expected):
     assert core.state is State.FAULT and expected in core.message
     out = core.update(0.0, 1.0, NAMES, Q_GRAV, np.zeros(5))
     assert out.state is State.FAULT and out.reason is Reason.BAD_GAINS
-    assert_zero(out)
+    assert_no_command(out)
     # A new model is judged afresh: the 3-entry kp fits [b-a-b], the others still do not.
     core.set_model(three_joint_robot(), "cfg-bab")
     out = core.update(0.1, 1.1, NAMES[:3], np.zeros(3), np.zeros(3))
-    assert out.effort.shape == (3,)
     if expected.startswith("kp"):
+        assert out.effort.shape == (3,)
         assert out.state is State.HOLDING, out.message
     else:
         assert out.state is State.FAULT and "cfg-bab" in out.message
-        assert_zero(out, 3)
+        assert_no_command(out, 3)
 
 
 def test_clear_model_goes_idle(robot):
@@ -392,7 +423,7 @@ def test_clear_model_goes_idle(robot):
     out = core.update(1.0, 11.0, NAMES, Q_GRAV, np.zeros(5))
     assert out.state is State.IDLE and out.reason is Reason.BAD_MODEL
     assert "bad inertia" in out.message
-    assert_zero(out)
+    assert_no_command(out)
 
 
 # --- name mapping and the laws ---------------------------------------------------
@@ -550,7 +581,7 @@ def test_overflowing_values(robot, law):
     out = core.update(0.001, 10.001, NAMES, Q_GRAV, np.full(5, 1e200))
     if law == "computed_torque":
         assert out.state is State.HOLDING and out.reason is Reason.BAD_EFFORT, out.message
-        assert_zero(out)
+        assert_no_command(out)
         assert core.hold_position is None  # disarmed: the next state re-arms
     else:
         assert out.reason is Reason.HOLDING, out.message
@@ -567,7 +598,7 @@ def test_overflowing_values(robot, law):
 # --- references ---------------------------------------------------------------------
 
 def test_move_to_follows_the_papers_quintic(robot, ref):
-    core = holding_core(robot, q=np.zeros(5), stamp=100.0)
+    core = holding_core(robot, q=np.zeros(5), stamp=100.0, **PATIENT)
     ok, message = core.move_to(Q_F, 1.0)
     assert ok, message
     assert core.state is State.TRACKING
@@ -594,7 +625,7 @@ def test_move_to_follows_the_papers_quintic(robot, ref):
 
 
 def test_move_to_starts_from_the_current_reference(robot):
-    core = holding_core(robot, q=np.zeros(5), stamp=0.0)
+    core = holding_core(robot, q=np.zeros(5), stamp=0.0, **PATIENT)
     core.move_to(Q_F, 1.0)
     core.update(0.5, 0.5, NAMES, np.zeros(5), np.zeros(5))
     mid = min_jerk(np.zeros(5), Q_F, 1.0, 0.5)[0]
@@ -635,7 +666,7 @@ def test_goals_need_a_model_and_a_state(robot):
 
 
 def test_trajectory_reordered_and_started_from_the_hold_position(robot, ref):
-    core = holding_core(robot, q=np.zeros(5), stamp=50.0)
+    core = holding_core(robot, q=np.zeros(5), stamp=50.0, **PATIENT)
     perm = [4, 2, 0, 1, 3]
     names = [NAMES[k] for k in perm]
     z = np.zeros(5)
@@ -675,14 +706,14 @@ def test_trajectory_rejects(robot, names, points, expected):
 
 
 def test_new_model_while_tracking_holds_at_the_measured_q(robot, ref):
-    core = holding_core(robot, q=np.zeros(5), stamp=0.0)
+    core = holding_core(robot, q=np.zeros(5), stamp=0.0, **PATIENT)
     assert core.move_to(Q_F, 1.0)[0]
     core.update(0.5, 0.5, NAMES, np.full(5, 0.05), np.zeros(5))
     assert core.state is State.TRACKING
     core.set_model(RobotModel(robot.dh), "cfg-2")
-    assert core.state is State.HOLDING and core.configuration_id == "cfg-2"
-    # Meanwhile the new model gives zero effort until a state arrives.
-    assert_zero(core.stale_output(0.5))
+    assert core.state is State.IDLE and core.configuration_id == "cfg-2"
+    # Meanwhile the new model commands nothing until a state arrives.
+    assert core.stale_output(0.5).effort.shape == (0,)
     q_meas = np.array([0.1, 0.2, 0.3, 0.4, 0.05])
     out = core.update(0.6, 0.6, NAMES, q_meas, np.zeros(5))
     assert out.state is State.HOLDING and out.reason is Reason.HOLDING
@@ -699,11 +730,11 @@ def test_new_model_with_another_joint_count(robot):
     core = holding_core(robot)
     core.set_model(three_joint_robot(), "cfg-bab")
     assert core.joint_names == NAMES[:3]
-    assert_zero(core.stale_output(1.0), 3)
+    assert core.stale_output(1.0).effort.shape == (0,)
     # The old 5-joint states no longer match.
     out = core.update(1.0, 11.0, NAMES, Q_GRAV, np.zeros(5))
     assert out.reason is Reason.JOINT_NAMES
-    assert_zero(out, 3)
+    assert_no_command(out, 3)
     out = core.update(1.1, 11.1, NAMES[:3], [0.1, 0.2, 0.3], np.zeros(3))
     assert out.state is State.HOLDING and out.effort.shape == (3,)
 
@@ -781,3 +812,34 @@ def test_core_errors_are_project_errors():
         ControllerConfig(rate_hz=-1.0)
     with pytest.raises(ValueError):
         ControllerConfig(rate_hz=-1.0)
+
+
+# --- a gap in the joint states (a frozen controller process) ----------------------------
+
+def test_a_gap_longer_than_the_timeout_re_arms_at_the_measured_position(robot, ref):
+    """A process frozen while tracking sees no stale state (its watchdog was frozen too);
+    the first state after the gap must not be tracked against the reference that ran on
+    meanwhile, which would be a jump: it holds where the arm is."""
+    core = holding_core(robot, q=np.zeros(5), stamp=10.0)
+    assert core.move_to(Q_F, 1.0)[0]
+    q = np.zeros(5)
+    for k in range(1, 11):  # 10 ms of tracking at 1 kHz
+        out = core.update(k * 1e-3, 10.0 + k * 1e-3, NAMES, q, np.zeros(5))
+        assert out.state is State.TRACKING
+    # 150 ms without a state, then one from where the modules held the arm.
+    q_held = np.array([0.001, 0.002, 0.003, 0.004, 0.0])
+    out = core.update(0.160, 10.160, NAMES, q_held, np.zeros(5))
+    assert out.state is State.HOLDING and out.reason is Reason.HOLDING
+    assert "resumed after 150 ms" in out.message
+    np.testing.assert_array_equal(out.q_ref, q_held)
+    # Bumpless: at rest at the hold position the effort is g(q), nothing more.
+    np.testing.assert_allclose(out.effort, ref.gravity(q_held), rtol=0, atol=EFFORT_TOL)
+    assert core.move_to(Q_F, 1.0)[0]  # a new goal is accepted at once
+
+
+def test_a_gap_within_the_timeout_keeps_tracking(robot):
+    core = holding_core(robot, q=np.zeros(5), stamp=10.0)
+    assert core.move_to(Q_F, 1.0)[0]
+    core.update(0.001, 10.001, NAMES, np.zeros(5), np.zeros(5))
+    out = core.update(0.041, 10.041, NAMES, np.zeros(5), np.zeros(5))
+    assert out.state is State.TRACKING and out.reference_time == pytest.approx(0.041)

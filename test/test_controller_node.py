@@ -16,6 +16,7 @@ from __future__ import annotations
 import collections
 import math
 import re
+import time
 from pathlib import Path
 from typing import Callable, Iterator
 
@@ -36,7 +37,7 @@ from ros_helpers import spin_until
 from modrobot_msgs.msg import BusStatus, ControllerState
 from modrobot_msgs.msg import RobotModel as RobotModelMsg
 from modrobot_msgs.srv import MoveTo
-from modrobot_ros.controller import ControllerConfig, State
+from modrobot_ros.controller import NO_COMMAND, ControllerConfig, State
 from modrobot_ros.errors import ValidationError
 from modrobot_ros.library import load_assembly
 from modrobot_ros.nodes.common import LATCHED_QOS
@@ -74,11 +75,13 @@ class Probe:
         self.trajectory_pub = n.create_publisher(
             JointTrajectory, "modrobot_controller/joint_trajectory", 10)
         self.efforts: collections.deque[np.ndarray] = collections.deque(maxlen=100)
-        self.states: collections.deque[ControllerState] = collections.deque(maxlen=100)
+        # Deep enough for 1 s of the watchdog's 1 kHz states behind a busy executor.
+        self.states: collections.deque[ControllerState] = collections.deque(maxlen=2000)
+        self.effort_count = self.state_count = 0
         n.create_subscription(Float64MultiArray, "effort_controller/commands",
-                              lambda m: self.efforts.append(np.array(m.data)), COMMAND_QOS)
-        n.create_subscription(ControllerState, "modrobot_controller/state",
-                              lambda m: self.states.append(m), 10)
+                              self._on_effort, COMMAND_QOS)
+        n.create_subscription(ControllerState, "modrobot_controller/state", self._on_state,
+                              2000)
         self.move_to = n.create_client(MoveTo, "modrobot_controller/move_to")
         # What the arm publishes; tests change these.
         self.publishing = True
@@ -86,6 +89,14 @@ class Probe:
         self.q = Q0.copy()
         self.dq = np.zeros(5)
         n.create_timer(STATE_PERIOD, self._publish_joint_state)
+
+    def _on_effort(self, msg: Float64MultiArray) -> None:
+        self.efforts.append(np.array(msg.data))
+        self.effort_count += 1
+
+    def _on_state(self, msg: ControllerState) -> None:
+        self.states.append(msg)
+        self.state_count += 1
 
     def _publish_joint_state(self) -> None:
         if not self.publishing:
@@ -127,6 +138,21 @@ class Harness:
         self.wait(seen, f"state {state.name} {message!r}", timeout)
         return self.probe.last
 
+    def expect_safe_output(self, safe_command: str) -> None:
+        """The controller's safe output: zero effort of the model's size (``zero``), or
+        no command at all for 50 more states (``none``, the default)."""
+        if safe_command == "zero":
+            self.wait_effort(lambda e: e.shape == (5,) and not np.any(e), "zero effort")
+            return
+        # States published after the safe state was entered carry no command.
+        self.wait(lambda: self.probe.last is not None and NO_COMMAND in self.probe.last.message,
+                  "a state saying 'no command'")
+        commands, states = self.probe.effort_count, self.probe.state_count
+        self.wait(lambda: self.probe.state_count >= states + 50, "50 more states")
+        # One command may have been in flight when the state was entered.
+        assert self.probe.effort_count <= commands + 1
+        assert NO_COMMAND in self.probe.last.message and not len(self.probe.last.effort)
+
     def wait_effort(self, predicate: Callable[[np.ndarray], bool], what: str, *,
                     timeout: float = TIMEOUT) -> np.ndarray:
         self.wait(lambda: bool(self.probe.efforts) and predicate(self.probe.efforts[-1]), what,
@@ -153,6 +179,9 @@ def start(ros_context, dh) -> Iterator[Callable[..., Harness]]:
         # A loaded CI machine may starve the probe's timer for longer than the
         # default 50 ms; only the staleness test keeps the default.
         params.setdefault("state_timeout_ms", RELAXED_TIMEOUT_MS)
+        # In-process nodes never change the test process's scheduling anyway
+        # (only main() applies rt_priority); say so for the reader.
+        params.setdefault("rt_priority", 0)
         executor = SingleThreadedExecutor(context=ros_context)
         made.append(executor)
         controller = ControllerNode(context=ros_context, parameter_overrides=[
@@ -258,45 +287,107 @@ def test_holding_effort_matches_independent_model(start, reference):
     h.wait_effort(lambda e: _close(e, want), "the effort command of the reordered state")
 
 
-def test_stale_joint_states_give_zero_effort(start):
+def _stale_age_ms(state: ControllerState) -> float:
+    return float(re.search(r"stale for (\d+) ms", state.message).group(1))
+
+
+def test_stale_joint_states_stop_the_commands(start):
+    """Default safe_command: none: no command at all, so the modules' own command
+    lifetime expires and their safe action holds the arm (docs/realtime.md)."""
     h = start(state_timeout_ms=ControllerConfig().state_timeout_ms)
     h.wait_state(State.HOLDING, message="holding")
     h.wait_effort(lambda e: e.shape == (5,) and np.any(e != 0.0), "a holding effort")
     h.probe.publishing = False
     # Bound: far above one 50 ms timeout, so only a missing check can hit it.
-    h.wait_effort(lambda e: e.shape == (5,) and not np.any(e), "zero effort", timeout=5.0)
-    state = h.wait_state(State.HOLDING, message="joint states stale for", timeout=5.0)
-    age_ms = float(re.search(r"stale for (\d+) ms", state.message).group(1))
-    assert age_ms >= ControllerConfig().state_timeout_ms
-    assert not any(state.effort)
+    state = h.wait_state(State.IDLE, message="joint states stale for", timeout=5.0)
+    assert _stale_age_ms(state) >= ControllerConfig().state_timeout_ms
+    assert "safe action" in state.message and not len(state.effort)
+    # From then on ~/state goes on (the watchdog, every period) but no command.
+    commands, states = h.probe.effort_count, h.probe.state_count
+    h.wait(lambda: h.probe.state_count >= states + 50, "50 more IDLE states", timeout=10.0)
+    assert h.probe.effort_count == commands
+    assert h.probe.last.state == State.IDLE
     # Publishing again: held where the arm is, against gravity.
     h.probe.publishing = True
     h.wait_state(State.HOLDING, message="holding at the measured position")
     h.wait_effort(lambda e: np.any(e != 0.0), "a holding effort again")
 
 
-def test_mismatched_joint_names_give_zero_effort(start):
-    h = start()
+def test_stale_joint_states_give_zero_effort_when_asked(start):
+    h = start(state_timeout_ms=ControllerConfig().state_timeout_ms, safe_command="zero")
+    h.wait_state(State.HOLDING, message="holding")
+    h.wait_effort(lambda e: e.shape == (5,) and np.any(e != 0.0), "a holding effort")
+    h.probe.publishing = False
+    h.wait_effort(lambda e: e.shape == (5,) and not np.any(e), "zero effort", timeout=5.0)
+    state = h.wait_state(State.IDLE, message="joint states stale for", timeout=5.0)
+    assert _stale_age_ms(state) >= ControllerConfig().state_timeout_ms
+    assert not any(state.effort)
+    h.probe.publishing = True
+    h.wait_state(State.HOLDING, message="holding at the measured position")
+    h.wait_effort(lambda e: np.any(e != 0.0), "a holding effort again")
+
+
+@pytest.mark.parametrize("busy_s", [0.3])
+def test_the_watchdog_decides_in_time_while_the_executor_is_busy(start, busy_s):
+    """The safe-state decision is the watchdog thread's, not an executor callback's:
+    with the executor stuck in a long callback (here 0.3 s of pure Python, as a long
+    IK call would be) it still comes within state_timeout_ms + 2 periods."""
+    timeout_ms = ControllerConfig().state_timeout_ms
+    h = start(state_timeout_ms=timeout_ms)
+    h.wait_state(State.HOLDING, message="holding")
+    h.wait_effort(lambda e: np.any(e != 0.0), "a holding effort")
+    states = h.probe.state_count
+    done = []
+
+    def busy() -> None:
+        timer.cancel()
+        h.probe.publishing = False  # the last state has been handled before this callback
+        end = time.monotonic() + busy_s
+        while time.monotonic() < end:
+            pass
+        done.append(True)
+
+    timer = h.probe.node.create_timer(0.001, busy)
+    h.wait(lambda: bool(done), "the busy callback")
+    # The watchdog's state messages were queued while the executor was busy.
+    def stale() -> list[ControllerState]:
+        new = list(h.probe.states)[-(h.probe.state_count - states):]
+        return [m for m in new if m.state == State.IDLE and "stale for" in m.message]
+
+    h.wait(lambda: bool(stale()), "the watchdog's IDLE state", timeout=5.0)
+    first = stale()[0]
+    period_ms = 1e3 / ControllerConfig().rate_hz
+    # The message rounds the age to whole ms.
+    assert _stale_age_ms(first) <= timeout_ms + 2 * period_ms + 0.5, first.message
+
+
+SAFE_COMMAND = pytest.mark.parametrize("safe_command", ["none", "zero"])
+
+
+@SAFE_COMMAND
+def test_mismatched_joint_names_give_the_safe_output(start, safe_command):
+    h = start(safe_command=safe_command)
     h.wait_state(State.HOLDING, message="holding")
     h.wait_effort(lambda e: np.any(e != 0.0), "a holding effort")
     h.probe.names = ["joint_1", "joint_2", "joint_3", "joint_4", "elbow"]
     state = h.wait_state(State.HOLDING, message="names")
     assert "elbow" in state.message
-    effort = h.wait_effort(lambda e: not np.any(e), "zero effort")
-    assert effort.shape == (5,)
+    h.expect_safe_output(safe_command)
 
 
-def test_bus_reporting_another_configuration_gives_zero_effort(start):
-    h = start()
+@SAFE_COMMAND
+def test_bus_reporting_another_configuration_gives_the_safe_output(start, safe_command):
+    h = start(safe_command=safe_command)
     h.wait_state(State.HOLDING, message="holding")
     h.probe.publish_bus(BusStatus.COMPLETE, "another-configuration")
     state = h.wait_state(State.IDLE, message="waiting for a matching model")
     assert "another-configuration" in state.message
-    h.wait_effort(lambda e: e.shape == (5,) and not np.any(e), "zero effort")
+    h.expect_safe_output(safe_command)
 
 
-def test_unstable_gains_fault_naming_the_joint(start, reference):
-    h = start(control_law="pd_gravity", kd=[30.0])
+@SAFE_COMMAND
+def test_unstable_gains_fault_naming_the_joint(start, reference, safe_command):
+    h = start(control_law="pd_gravity", kd=[30.0], safe_command=safe_command)
     h.probe.q = np.zeros(5)
     # At q = 0 joint_1 is the first joint far past the notes' limit Kd·dt/m ≈ 2
     # (effective inertia 1/(M⁻¹)_11 of the independent model).
@@ -305,7 +396,7 @@ def test_unstable_gains_fault_naming_the_joint(start, reference):
     state = h.wait_state(State.FAULT)
     assert "joint_1" in state.message and "largest stable kd" in state.message
     assert state.law == "pd_gravity"
-    h.wait_effort(lambda e: e.shape == (5,) and not np.any(e), "zero effort")
+    h.expect_safe_output(safe_command)
 
 
 @pytest.mark.parametrize("mutate, expected", [
@@ -315,14 +406,15 @@ def test_unstable_gains_fault_naming_the_joint(start, reference):
     (lambda m: setattr(m.dh[2], "inertia_com", [-1.0, -1.0, -1.0, 0.0, 0.0, 0.0]),
      "unusable model"),
 ])
-def test_unusable_model_goes_idle(start, dh, mutate, expected):
-    h = start(model=False)
+@SAFE_COMMAND
+def test_unusable_model_goes_idle(start, dh, mutate, expected, safe_command):
+    h = start(model=False, safe_command=safe_command)
     msg = model_to_msg(dh, "bad", h.probe.node.get_clock().now().to_msg())
     mutate(msg)
     h.probe.model_pub.publish(msg)
     state = h.wait_state(State.IDLE, message="unusable model")
     assert expected in state.message
-    h.wait_effort(lambda e: e.shape == (5,) and not np.any(e), "zero effort")
+    h.expect_safe_output(safe_command)
 
 
 # --- goals ------------------------------------------------------------------------

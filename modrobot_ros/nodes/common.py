@@ -12,6 +12,7 @@ from rclpy.node import Node
 from rclpy.qos import DurabilityPolicy, HistoryPolicy, QoSProfile, ReliabilityPolicy
 
 from modrobot_ros.errors import ModRobotError
+from modrobot_ros.realtime import GcPacer, configure
 
 #: State-like topics late joiners need (chain, model, robot_description, bus status):
 #: transient local, reliable, keep last 1 (as nav2's amcl_pose_qos).
@@ -46,6 +47,10 @@ def run_node(factory: Callable[[], Node | Sequence[Node]], args: list[str] | Non
     try:
         made = factory()
         nodes = [made] if isinstance(made, Node) else list(made)
+        # Process-wide real-time settings, once every thread (DDS's too) exists.
+        for node in nodes:
+            if hasattr(node, "start_realtime"):
+                node.start_realtime()
         # What rclpy.spin() does, for any number of nodes.
         spinner = rclpy.get_global_executor() if executor is None else executor()
         for node in nodes:
@@ -66,3 +71,12 @@ def run_node(factory: Callable[[], Node | Sequence[Node]], args: list[str] | Non
         rclpy.try_shutdown()
     if failed:
         sys.exit(2)
+
+
+def start_realtime(node: Node, priority: int, lock_memory: bool, pacer: GcPacer) -> None:
+    """Apply :func:`modrobot_ros.realtime.configure` to this process for ``node``, and
+    log what it achieved (one warning per refused step)."""
+    report = configure(priority, memory=lock_memory and priority > 0, pacer=pacer)
+    for warning in report.warnings:
+        node.get_logger().warn(warning)
+    node.get_logger().info(f"real-time: {report.summary()}")

@@ -22,21 +22,28 @@ reference), then the same quintic in joint space to the solution.
 
 With ``trigger: joint_state`` (default) it computes once per received joint
 state, at once; with ``trigger: timer`` every 1/``rate_hz`` s with the latest
-state. A timer at ``rate_hz`` is the watchdog: a state received longer than
-``state_timeout_ms`` ago (monotonic clock) is stale, and the watchdog then
-computes (zero effort) at ``rate_hz``. Event-driven, it runs only while
-states are missing or stale: each joint state stops it, and it starts again
-when none has come for ``state_timeout_ms``. Each computation publishes
+state. The watchdog is a thread of its own, not an executor callback, so a
+busy executor (a long service call) cannot delay it: every 1/``rate_hz`` s
+(monotonic clock) it checks the age of the latest joint state, and a state
+received longer than ``state_timeout_ms`` ago is stale: the controller goes
+IDLE, drops its reference and, with ``safe_command: none`` (default), stops
+sending commands, so that each module's own command lifetime expires and its
+safe action holds the arm; with ``zero`` it sends zero effort at ``rate_hz``.
+The decision is taken within ``state_timeout_ms`` + 2 periods
+(docs/realtime.md has the measurement). Each computation publishes
 
 * ``effort_controller/commands`` (std_msgs/Float64MultiArray, reliable,
   depth 10, the input of ros2_control's forward command controller): efforts
-  in the model's joint order; zeros of the model's size in safe states;
-  nothing while there is neither a model nor a joint state;
+  in the model's joint order; nothing without a fresh joint state (or zeros,
+  see above), zeros of the model's size in the other safe states;
 * ``~/state`` (modrobot_msgs/ControllerState, reliable, depth 10), stamped
   with the joint state used.
 
 Parameters: the fields of :class:`~modrobot_ros.controller.ControllerConfig`
-(defaults there and in ``config/controller.yaml``).
+(defaults there and in ``config/controller.yaml``). ``rt_priority`` > 0 puts
+the process's threads on SCHED_FIFO (:mod:`modrobot_ros.realtime`; one warning
+and normal scheduling where the OS refuses), and the garbage collector runs
+only between cycles.
 
 Executor: ``main()`` spins the node with rclpy's (experimental)
 EventsExecutor, which, unlike the SingleThreadedExecutor, does not rebuild
@@ -49,11 +56,14 @@ single-threaded too, so no two callbacks of this node ever overlap. See
 from __future__ import annotations
 
 import array
+import sys
+import threading
 import time
 
 import numpy as np
 from rcl_interfaces.msg import ParameterDescriptor
 from rclpy.exceptions import InvalidParameterTypeException
+from rclpy.impl.implementation_singleton import rclpy_implementation as _rclpy
 from rclpy.node import Node
 from rclpy.parameter import Parameter
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
@@ -68,8 +78,9 @@ from modrobot_ros.controller import ControllerConfig, ControllerCore, ControlOut
 from modrobot_ros.errors import ModRobotError, ValidationError
 from modrobot_ros.ik import pose_matrix, solve_pose_goal
 from modrobot_ros.model import RobotModel
-from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node
+from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node, start_realtime
 from modrobot_ros.nodes.conversions import model_from_msg
+from modrobot_ros.realtime import GcPacer
 from modrobot_ros.trajectory import TrajectoryPoint
 
 #: joint_states: only the newest state matters, a late one is useless.
@@ -88,6 +99,10 @@ LOG_REPEAT_S = 1.0
 #: (seen once in CI: zero effort 1.0 s after the states stopped with a 0.5 s wait);
 #: while joint states arrive every spin_once returns on an event, so this costs nothing.
 EVENTS_WAIT_S = 0.05
+#: The interpreter's thread switch interval in the controller process, s: how
+#: long the watchdog thread can wait for the GIL behind a busy executor
+#: (CPython's default is 5 ms, which alone would exceed the 2-period budget).
+SWITCH_INTERVAL_S = 0.0002
 
 
 def _seconds(stamp) -> float:
@@ -131,6 +146,9 @@ class ControllerNode(Node):
 
     def __init__(self, **kwargs) -> None:
         super().__init__("modrobot_controller", **kwargs)
+        self._stop = threading.Event()
+        self._watchdog: threading.Thread | None = None
+        self._gc = GcPacer()
         try:
             # Declare all parameters; the defaults are ControllerConfig's.
             d = ControllerConfig()
@@ -160,6 +178,13 @@ class ControllerNode(Node):
                 trigger=declare(self, "trigger", d.trigger,
                                 "joint_state: one command per joint state, at once; timer: "
                                 "every 1/rate_hz with the latest state"),
+                safe_command=declare(self, "safe_command", d.safe_command,
+                                      "without a fresh joint state send none (the modules' "
+                                      "safe action holds the arm) or zero (zero effort)"),
+                rt_priority=declare(self, "rt_priority", d.rt_priority,
+                                    "SCHED_FIFO priority of this process, 0: normal scheduling"),
+                lock_memory=declare(self, "lock_memory", d.lock_memory,
+                                    "lock the process's memory (mlockall) when rt_priority > 0"),
             )
             # Validate once, failing at start-up with the parameter's name.
             self.config = ControllerConfig(**values)
@@ -171,6 +196,9 @@ class ControllerNode(Node):
             self.destroy_node()
             raise
         self.core = ControllerCore(self.config)
+        # The executor's callbacks and the watchdog thread use the core under
+        # this lock; long work (IK) is done outside it.
+        self._lock = threading.Lock()
         self._timeout_s = self.config.state_timeout_ms * 1e-3
         self._joint_state: JointState | None = None
         self._received: float | None = None
@@ -192,21 +220,18 @@ class ControllerNode(Node):
         self.create_service(MoveTo, "~/move_to", self._on_move_to)
         self.create_service(MoveToPose, "~/move_to_pose", self._on_move_to_pose)
         self._event_driven = self.config.trigger == "joint_state"
-        # Event-driven, the timer is only the watchdog, needed at rate_hz only
-        # while states are missing or stale: each joint state restarts it with
-        # the period state_timeout_ms, so it fires only when states stop, and
-        # from then on it runs at rate_hz again. A watchdog ticking at 1 kHz
-        # beside 1 kHz joint states costs a sixth to a fifth of the controller's
-        # CPU time (docs/PERFORMANCE.md, "Control loop (issue 5)"). The timer is
-        # restarted and re-timed, never cancelled: rclpy raises on a timer
-        # cancelled between being ready and being called.
-        self._timer = self.create_timer(self.config.dt, self._on_timer)
-        self._timer_period_ns = self._timer.timer_period_ns
-        self._rate_period_ns = self._timer_period_ns
-        self._deadline_period_ns = int(round(self._timeout_s * 1e9))
+        if not self._event_driven:
+            self.create_timer(self.config.dt, self._on_timer)
         self.get_logger().info(
             f"{self.config.control_law} at {self.config.rate_hz:g} Hz, kp={list(self.config.kp)}, "
-            f"kd={list(self.config.kd)}; waiting for a model on modrobot/model")
+            f"kd={list(self.config.kd)}, stale joint states after "
+            f"{self.config.state_timeout_ms:g} ms: "
+            f"{'no command' if self.config.safe_command == 'none' else 'zero effort'}; "
+            f"waiting for a model on modrobot/model")
+        sys.setswitchinterval(SWITCH_INTERVAL_S)
+        self._watchdog = threading.Thread(target=self._watch, name="modrobot_watchdog",
+                                          daemon=True)
+        self._watchdog.start()
 
     def _declare_doubles(self, name: str, default: tuple[float, ...], description: str
                          ) -> tuple[float, ...]:
@@ -223,27 +248,30 @@ class ControllerNode(Node):
 
     # --- inputs ------------------------------------------------------------
     def _on_joint_state(self, msg: JointState) -> None:
-        self._joint_state = msg
-        self._received = time.monotonic()
-        if self._event_driven:
-            self._restart_timer(self._deadline_period_ns)
-            self._control(self._received)
+        with self._lock:
+            self._joint_state = msg
+            self._received = time.monotonic()
+            if self._event_driven:
+                self._control(self._received)
 
     def _on_model(self, msg: RobotModelMsg) -> None:
         try:
             robot = RobotModel(model_from_msg(msg))
         except (ModRobotError, RuntimeError) as err:
             # RuntimeError: Pinocchio refuses physically invalid inertias.
-            self.core.clear_model(f"unusable model of configuration {msg.configuration_id}: "
-                                  f"{err}; zero effort")
+            with self._lock:
+                self.core.clear_model(f"unusable model of configuration "
+                                      f"{msg.configuration_id}: {err}; zero effort")
             self.get_logger().error(self.core.message)
             return
-        self.core.set_model(robot, msg.configuration_id)
+        with self._lock:
+            self.core.set_model(robot, msg.configuration_id)
         self.get_logger().info(f"model of configuration {msg.configuration_id}: {robot.nq} "
                                f"joints {robot.joint_names}")
 
     def _on_bus_status(self, msg: BusStatus) -> None:
-        self.core.set_bus_status(msg.state == BusStatus.COMPLETE, msg.configuration_id)
+        with self._lock:
+            self.core.set_bus_status(msg.state == BusStatus.COMPLETE, msg.configuration_id)
         self.get_logger().info(f"bus status {msg.state} configuration '{msg.configuration_id}'"
                                f"{': ' + msg.message if msg.message else ''}")
 
@@ -258,15 +286,17 @@ class ControllerNode(Node):
                                else np.zeros(n))))
         stamp = msg.header.stamp
         start = None if stamp.sec == 0 and stamp.nanosec == 0 else _seconds(stamp)
-        accepted, message = self.core.set_trajectory(list(msg.joint_names), points, start)
+        with self._lock:
+            accepted, message = self.core.set_trajectory(list(msg.joint_names), points, start)
         if accepted:
             self.get_logger().info(message)
         else:
             self.get_logger().warn(f"trajectory rejected: {message}")
 
     def _on_move_to(self, request: MoveTo.Request, response: MoveTo.Response):
-        response.success, response.message = self.core.move_to(list(request.positions),
-                                                               float(request.duration))
+        with self._lock:
+            response.success, response.message = self.core.move_to(list(request.positions),
+                                                                   float(request.duration))
         if response.success:
             self.get_logger().info(response.message)
         else:
@@ -281,8 +311,10 @@ class ControllerNode(Node):
             return response
         # The current reference (the hold position when holding) as the seed, else the
         # measured q, both from the last step's state message (model order).
-        seed = next((np.asarray(v, dtype=np.float64) for v in (self._state.q_ref, self._state.q)
-                     if len(v) == robot.nq and np.all(np.isfinite(v))), None)
+        with self._lock:
+            seed = next((np.array(v, dtype=np.float64) for v in (self._state.q_ref,
+                                                                  self._state.q)
+                         if len(v) == robot.nq and np.all(np.isfinite(v))), None)
         p, o = request.pose.position, request.pose.orientation
         try:
             goal = pose_matrix((p.x, p.y, p.z), (o.x, o.y, o.z, o.w), what="pose")
@@ -298,8 +330,9 @@ class ControllerNode(Node):
             response.success = False
             response.message = f"no joint goal for that pose within the limits: {result.message}"
         else:
-            response.success, message = self.core.move_to(response.positions,
-                                                          float(request.duration))
+            with self._lock:
+                response.success, message = self.core.move_to(response.positions,
+                                                              float(request.duration))
             response.message = (f"{message} (IK: residual {result.residual:.2g} m, "
                                 f"{result.iterations} iterations)")
         if response.success:
@@ -310,33 +343,58 @@ class ControllerNode(Node):
 
     # --- output ------------------------------------------------------------
     def _on_timer(self) -> None:
-        now = time.monotonic()
-        if self._event_driven:
-            # The watchdog for stale or missing states. Fired with the deadline
-            # period: no joint state for state_timeout_ms, watch at rate_hz again.
-            if self._timer_period_ns != self._rate_period_ns:
-                self._restart_timer(self._rate_period_ns)
+        """trigger: timer: one step with the latest state (the watchdog handles stale ones)."""
+        with self._lock:
+            now = time.monotonic()
             if not self.core.is_stale(now, self._received):
-                return
-        self._control(now)
+                self._control(now)
 
-    def _restart_timer(self, period_ns: int) -> None:
-        """Start the timer's period (ns) over from now."""
-        if period_ns != self._timer_period_ns:
-            self._timer.timer_period_ns = self._timer_period_ns = period_ns
-        self._timer.reset()
+    def _watch(self) -> None:
+        """The watchdog thread: the safe state for missing or stale joint states.
 
-    def _control(self, now: float) -> None:
+        Runs every period on the monotonic clock, beside the executor: it acts
+        when the latest state is older than ``state_timeout_ms`` (or there is
+        none), and from then on every period, until states come again.
+        """
+        period = self.config.dt
+        next_t = time.monotonic()
+        while not self._stop.is_set():
+            next_t += period
+            delay = next_t - time.monotonic()
+            if delay > 0:
+                if self._stop.wait(delay):
+                    return
+            else:
+                next_t = time.monotonic()  # overrun (frozen process): no catching up
+            with self._lock:
+                now = time.monotonic()
+                if not self.core.is_stale(now, self._received):
+                    continue
+                if not self._control(now):
+                    return
+
+    def _control(self, now: float) -> bool:
+        """One step (a fresh state) or the safe state (stale), published.
+
+        :return: False once the context has shut down (Ctrl-C before destroy_node).
+        """
         msg = self._joint_state
         if self.core.is_stale(now, self._received):
             out = self.core.stale_output(now)
         else:
             out = self._update(msg)
-        if out.effort.size:
-            _write_doubles(self._command, "data", out.effort)
-            self._command_pub.publish(self._command)
-        self._publish_state(out, msg)
+        try:
+            if out.effort.size:
+                _write_doubles(self._command, "data", out.effort)
+                self._command_pub.publish(self._command)
+            self._publish_state(out, msg)
+        except _rclpy.RCLError:
+            if self.context.ok():
+                raise
+            return False
         self._log_transition(out, now)
+        self._gc.cycle()
+        return True
 
     def _update(self, msg: JointState) -> ControlOutput:
         """The control step of one joint state: its fields straight into the core.
@@ -379,6 +437,20 @@ class ControllerNode(Node):
             self.get_logger().error(text)
         else:
             self.get_logger().info(text)
+
+
+    def start_realtime(self) -> None:
+        """The process-wide real-time settings (``main()`` calls this; a node made
+        in another program's process, e.g. a test's, leaves that process alone)."""
+        start_realtime(self, self.config.rt_priority, self.config.lock_memory, self._gc)
+
+    def destroy_node(self) -> None:
+        self._stop.set()
+        if self._watchdog is not None and self._watchdog.is_alive() \
+                and threading.current_thread() is not self._watchdog:
+            self._watchdog.join(timeout=1.0)
+        self._gc.stop()
+        super().destroy_node()
 
 
 class SteppedEventsExecutor:
