@@ -18,12 +18,13 @@ that leaves a bus or a CAN thread behind) and its own ROS domain
   The stack in-process with ``declared_order``: confirmed, or refused with a
   diagnostic naming the module.
 * The stack in-process with ``modrobot_model`` and ``modrobot_controller`` as
-  subprocesses: computed torque along the Section IV motion within the bounds
-  used over topics (``test_suite_e2e.py``: below 0.02 during the motion, below
-  1e-3 at 2 s), measured with the simulated arm's true state. (About 1.1e-4
-  remains at 2 s, against ~1e-9 over topics: the LSBs of the FEEDBACK velocity
-  and EFFORT frames; the same loop in-process with those roundings gives
-  1.12e-4.)
+  subprocesses, all with the defaults a user runs (no raised timeouts, the
+  garbage collector on): computed torque along the Section IV motion within
+  the bounds used over topics (``test_suite_e2e.py``: below 0.02 during the
+  motion, below 1e-3 at 2 s of simulated time), measured with the simulated
+  arm's true state. (1.05e-4 to 1.14e-4 remains at 2 s, against ~1e-9 over
+  topics: the LSBs of the FEEDBACK velocity and EFFORT frames; the loop ran
+  106-142 cycles per wall-clock second, docs/can_protocol.md §10.)
 
 Waits spin (or poll a condition other threads set) until it holds, with a
 timeout; nothing sleeps and then asserts.
@@ -32,7 +33,6 @@ timeout; nothing sleeps and then asserts.
 from __future__ import annotations
 
 import contextlib
-import gc
 import math
 import os
 import signal
@@ -593,26 +593,17 @@ def test_computed_torque_tracks_section_iv_over_can(request, tmp_path: Path,
     probe = TrackProbe(probe_ctx)
     executor = SingleThreadedExecutor(context=probe_ctx)
     executor.add_node(probe)
-    # The stack shares this process with the probe, and a full garbage collection
-    # pauses every thread here for 15-40 ms (measured). In use the stack has a
-    # process of its own.
-    gc.freeze()
-    gc.disable()
-    # Strict lockstep: the arm waits for every answer. With the default timeouts
-    # (20 ms lockstep, 50 ms stale states and stale commands) a stall of this
-    # 2-core machine under other load (up to 180 ms between two cycles measured)
-    # stops the controller's tracking, or steps the arm without its command. This
-    # test measures tracking over CAN, not the watchdogs (test_suite_e2e.py and the
-    # runtime-master tests above cover those); a stall then costs only wall time.
-    patient = {"modrobot_can_bridge": {"lockstep_timeout_ms": 2000.0,
-                                       "command_timeout_ms": 2000.0},
-               "modrobot_sim": {"command_timeout_ms": 2000.0}}
-    stack = running_stack(domain, channel, procs, patient)
+    # The defaults a user runs (docs/can_protocol.md §10): the stack's own timeouts
+    # (20 ms lockstep, the modules' command lifetime), the controller started with
+    # config/controller.yaml, the garbage collector on. The stack shares this process
+    # with the probe only because the pairing below reads the two epochs from the
+    # nodes.
+    stack = running_stack(domain, channel, procs)
     try:
         bridge, sim, _ = stack.__enter__()
         procs.start("model", "modrobot_ros.nodes.model")
-        procs.start("controller", "modrobot_ros.nodes.controller", "--ros-args", "-p",
-                    "control_law:=computed_torque", "-p", "state_timeout_ms:=2000.0")
+        procs.start("controller", "modrobot_ros.nodes.controller", "--ros-args",
+                    "--params-file", "config/controller.yaml")
 
         def holding() -> bool:
             s, m = probe.state, probe.model
@@ -628,6 +619,7 @@ def test_computed_torque_tracks_section_iv_over_can(request, tmp_path: Path,
         wait(executor, lambda: probe.state.state == ControllerState.TRACKING
              and probe.state.reference_time >= 1.0, 60.0, "homing", procs)
         probe.record()
+        syncs, started = bridge.master.snapshot().syncs, time.monotonic()
         result = call(executor, probe.move_to, MoveTo.Request(positions=Q_FINAL, duration=1.0))
         assert result.success, result.message
         wait(executor, lambda: probe.latest_reference_time >= 2.0
@@ -637,6 +629,7 @@ def test_computed_torque_tracks_section_iv_over_can(request, tmp_path: Path,
              "the true states", procs)
         probe.recording = False
         stats = bridge.master.snapshot()
+        wall_s = time.monotonic() - started
     finally:
         executor.remove_node(probe)
         probe.destroy_node()
@@ -644,19 +637,29 @@ def test_computed_torque_tracks_section_iv_over_can(request, tmp_path: Path,
         procs.stop()
         stack.__exit__(None, None, None)
         rclpy.try_shutdown(context=probe_ctx)
-        gc.enable()
-        gc.unfreeze()
     rows = sorted((t, np.linalg.norm(q_ref - probe.truth[stamp]), np.max(np.abs(q - probe.truth[
         stamp]))) for stamp, (t, q_ref, q) in probe.states.items() if stamp in probe.truth
         and t <= 2.0)
     assert len(rows) > 1000, f"only {len(rows)} samples were paired"
     t, e, quantization = np.array(rows).T
+    at = min((stamp for stamp, (tt, _, _) in probe.states.items() if stamp in probe.truth),
+             key=lambda stamp: abs(probe.states[stamp][0] - 2.0))
+    joints_at_2s = probe.states[at][1] - probe.truth[at]
     # The pairing is right: the controller's measured q is the true q of the same
-    # cycle, rounded to the FEEDBACK position LSB (1 µrad).
-    assert quantization.max() <= 0.5 * cp.POSITION_LSB * (1 + 1e-6)
+    # cycle, rounded to the FEEDBACK position LSB (1 µrad). Not in every cycle: after
+    # a lockstep timeout (a stall of more than the default 20 ms) the next SYNC goes
+    # out before the last FEEDBACK arrived, and that late frame, which carries no
+    # cycle counter (§5, protocol version 1), is counted in the next cycle.
+    paired = quantization <= 0.5 * cp.POSITION_LSB * (1 + 1e-6)
+    assert paired.mean() >= 0.99, f"{np.count_nonzero(~paired)} of {paired.size} states " \
+        f"are not the true state of their cycle"
     max_motion, at_2s = e[t <= 1.0].max(), e[np.argmin(np.abs(t - 2.0))]
+    # Simulated time is exact (lockstep); the wall clock shows how fast the loop ran.
     print(f"computed torque over CAN: max error {max_motion:.4f}, at 2 s {at_2s:.2e}; "
           f"{len(rows)} samples; {stats.syncs} SYNCs, {stats.samples} states, "
-          f"{stats.incomplete} incomplete, {stats.lockstep_timeouts} lockstep timeouts")
+          f"{stats.incomplete} incomplete, {stats.lockstep_timeouts} lockstep timeouts; "
+          f"{(stats.syncs - syncs) / wall_s:.0f} cycles per wall-clock second; "
+          f"{np.count_nonzero(~paired)} states a cycle late; per joint at 2 s "
+          f"{np.array2string(joints_at_2s, precision=6)}")
     assert max_motion < 0.02, max_motion
     assert at_2s < 1e-3, at_2s
