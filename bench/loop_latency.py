@@ -30,6 +30,12 @@ Noise. Two cores shared with other work: compare ratios from one run, not
 absolute microseconds across runs. The measuring process's own executor cost
 is in both numbers.
 
+Load and priority (issue 10): ``--busy`` keeps one core busy during the run
+(``bench/_load.py``); ``--rt-priority N`` runs the controller
+(``rt_priority:=N``, under ``chrt -f N``), the relay (``chrt -f N``) and this
+process (all threads) under SCHED_FIFO N; the default 0 runs them all at
+normal priority (the controller with ``rt_priority:=0``).
+
 Run: ``. scripts/env.sh && python bench/loop_latency.py`` (about 1 min). The
 last line printed is ``ratio_median=<controller median / relay median>``.
 """
@@ -47,6 +53,7 @@ from pathlib import Path
 
 import numpy as np
 
+from _load import busy_core, fifo_prefix, set_own_priority
 from _timing import load_average
 
 ROOT = Path(__file__).resolve().parent.parent
@@ -66,7 +73,7 @@ EXECUTORS = ("main", "single", "multi", "events")
 #: use 1..100 (test/ros_helpers.py) and the default domain is 0; Fast DDS
 #: allows up to 232.
 DOMAINS = {"loop_latency": (150, 30), "sustained_1khz": (180, 20), "soak": (200, 20),
-           "control_step": (220, 12)}
+           "control_step": (220, 12), "freeze_sweep": (232, 1)}
 
 
 def default_domain_id(bench: str) -> int:
@@ -379,6 +386,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--warmup", type=int, default=300, help="discarded answers per run")
     parser.add_argument("--period-ms", type=float, default=1.0, help="ping period, ms")
     parser.add_argument("--timeout-ms", type=float, default=50.0, help="answer timeout, ms")
+    parser.add_argument("--rt-priority", type=int, default=0,
+                        help="SCHED_FIFO priority of the children and this process (0: normal)")
+    parser.add_argument("--busy", action="store_true",
+                        help="keep one core busy (a busy-loop subprocess) during the run")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 150 + pid %% 30)")
     args, ros_args = parser.parse_known_args(argv)
@@ -399,17 +410,27 @@ def main(argv: list[str] | None = None) -> None:
     # sent every period whatever arrived, so "the first command after the ping"
     # is often computed from the previous joint state. bench/sustained_1khz.py
     # matches commands to joint states and measures both triggers.
-    params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": "joint_state"}
-    candidates = {"controller": controller_command(args.executor, params,
-                                                   without_state=args.without_state),
-                  "relay": relay_command(args.relay_executor)}
+    params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": "joint_state",
+              "rt_priority": str(args.rt_priority)}
+    prefix = fifo_prefix(args.rt_priority)
+    candidates = {"controller": prefix + controller_command(args.executor, params,
+                                                            without_state=args.without_state),
+                  "relay": prefix + relay_command(args.relay_executor)}
     print(f"loop latency: {args.rounds} rounds x {args.samples} answers (+{args.warmup} warm-up), "
           f"ping-pong every {args.period_ms:g} ms, controller executor '{args.executor}'"
           f"{' without ~/state' if args.without_state else ''}, "
           f"relay executor '{args.relay_executor}', probe executor "
-          f"'{args.probe_executor}', ROS domain {domain_id}; child logs: {log_path}")
+          f"'{args.probe_executor}', rt priority {args.rt_priority}, "
+          f"{'one busy core' if args.busy else 'no extra load'}, ROS domain {domain_id}; "
+          f"child logs: {log_path}")
     print(f"machine: {os.cpu_count()} cores, load average "
           f"{load_average()} at the start")
+    warning = set_own_priority(args.rt_priority)  # before rclpy: its threads inherit it
+    if warning:
+        print(f"  {warning}")
+    per_run_s = (args.samples + args.warmup) * max(args.period_ms, 1.0) * 1e-3 + 30.0
+    busy = busy_core(2 * args.rounds * per_run_s + 60.0, args.busy)
+    busy.__enter__()
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     probe = Probe(ctx, executor=args.probe_executor)
@@ -440,6 +461,8 @@ def main(argv: list[str] | None = None) -> None:
         probe.destroy()
         rclpy.try_shutdown(context=ctx)
         ctx.destroy()
+        busy.__exit__(None, None, None)
+        set_own_priority(0)
 
     print("\nround trip joint_states -> effort command, us (all rounds pooled):")
     for name in candidates:

@@ -30,7 +30,19 @@ newer one replaced it while the receiver was busy) and counts as not answered.
 The source's own timing is reported too: Python wakes up late now and then,
 and a slot missed by more than a period is skipped (not published).
 
-Run: ``. scripts/env.sh && python bench/sustained_1khz.py`` (2 min; ``--seconds``).
+Load and priority (issue 10): ``--busy`` keeps one core busy for the whole
+run (a bounded busy-loop subprocess at normal priority, ``bench/_load.py``);
+``--rt-priority 0,50`` (the default) measures every candidate once per
+priority in the same run. At N > 0 the measured processes run under
+SCHED_FIFO N: the controller with ``rt_priority:=N`` (its own ``main()``:
+SCHED_FIFO on all its threads, locked memory, GC paced by the loop) and
+started under ``chrt -f N``, the relay under ``chrt -f N``, and this process
+(the source of the joint states, playing the simulator, which runs at
+``rt_priority`` 50 by default too) with all its threads at N for that run;
+at 0 all of them run at normal priority (``rt_priority:=0``).
+
+Run: ``. scripts/env.sh && python bench/sustained_1khz.py`` (4 runs of
+``--seconds`` 60 s, about 5 min; ``--rt-priority 50`` alone halves it).
 """
 
 from __future__ import annotations
@@ -46,6 +58,7 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
+from _load import busy_core, fifo_prefix, set_own_priority  # noqa: E402
 from _timing import load_average  # noqa: E402
 
 from loop_latency import (CONFIG_ID, EXECUTORS, STATE_TIMEOUT_MS, Probe, Q0,  # noqa: E402
@@ -157,7 +170,7 @@ def histogram(values: list[float], edges: tuple[float, ...], total: int, *, unit
 
 
 def report(name: str, run: dict, latencies: list[float | None], arrivals: list[int],
-           unmatched: int, period_s: float, cpu: float) -> float:
+           unmatched: int, period_s: float, cpu: float) -> dict:
     period_us = period_s * 1e6
     sent = len(latencies)
     answered = [v for v in latencies if v is not None]
@@ -185,7 +198,11 @@ def report(name: str, run: dict, latencies: list[float | None], arrivals: list[i
     late = run["late_us"]
     print(f"  source: publish later than its slot by median {statistics.median(late):.1f}  "
           f"p99 {np.percentile(late, 99):.1f}  max {max(late):.1f} us")
-    return fraction
+    nan = float("nan")
+    return {"within": fraction, "sent": sent, "lost": lost, "skipped": run["skipped"],
+            "median": statistics.median(answered) if answered else nan,
+            "p99": float(np.percentile(answered, 99)) if answered else nan,
+            "max": max(answered) if answered else nan, "cpu": cpu}
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -198,9 +215,15 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--no-relay", action="store_true", help="skip the relay run")
     parser.add_argument("--watch-state", action="store_true",
                         help="add a run with a ~/state subscriber (matching through it)")
+    parser.add_argument("--rt-priority", default="0,50",
+                        help="SCHED_FIFO priorities to run every candidate at, comma-separated "
+                             "(0: normal scheduling)")
+    parser.add_argument("--busy", action="store_true",
+                        help="keep one core busy (a busy-loop subprocess) during the run")
     parser.add_argument("--domain-id", type=int, default=None,
                         help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 180 + pid %% 20)")
     args = parser.parse_args(argv)
+    priorities = [int(p) for p in args.rt_priority.split(",") if p.strip()]
 
     import rclpy
     from rclpy.context import Context
@@ -210,23 +233,34 @@ def main(argv: list[str] | None = None) -> None:
     period_s = 1.0 / args.rate_hz
     log_path = Path(os.environ.get("TMPDIR", "/tmp")) / f"sustained_{os.getpid()}.log"
     print(f"sustained: {args.seconds:g} s at {args.rate_hz:g} Hz, controller executor "
-          f"'{args.executor}', trigger '{args.trigger}', ROS domain {domain_id}; "
-          f"child logs: {log_path}")
+          f"'{args.executor}', trigger '{args.trigger}', rt priorities "
+          f"{', '.join(map(str, priorities))}, {'one busy core' if args.busy else 'no extra load'}"
+          f", ROS domain {domain_id}; child logs: {log_path}")
     print(f"machine: {os.cpu_count()} cores, load average "
           f"{load_average()} at the start")
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
-    params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": args.trigger,
-              "rate_hz": repr(args.rate_hz)}
-    controller = controller_command(args.executor, params)
-    runs = [("controller", controller, "replica")]
-    if args.watch_state:
-        runs.append(("controller + ~/state subscriber", controller, "state"))
-    if not args.no_relay:
-        runs.append(("relay", relay_command(), "echo"))
+    runs = []
+    for prio in priorities:
+        params = {"state_timeout_ms": repr(STATE_TIMEOUT_MS), "trigger": args.trigger,
+                  "rate_hz": repr(args.rate_hz), "rt_priority": str(prio)}
+        controller = fifo_prefix(prio) + controller_command(args.executor, params)
+        mine = [(f"controller rt {prio}", controller, "replica", prio)]
+        if args.watch_state:
+            mine.append((f"controller + ~/state subscriber rt {prio}", controller, "state",
+                         prio))
+        if not args.no_relay:
+            mine.append((f"relay rt {prio}", fifo_prefix(prio) + relay_command(), "echo", prio))
+        runs += mine
     fractions = {}
+    # The busy loop's bound: every run plus start-up and shutdown, generously.
+    busy = busy_core(len(runs) * (args.seconds + 40.0) + 60.0, args.busy)
+    busy.__enter__()
     try:
-        for name, command, how in runs:
+        for name, command, how, prio in runs:
+            warning = set_own_priority(prio)
+            if warning:
+                print(f"  {name}: {warning}")
             # A fresh probe per run: q0 again, and a ~/state subscriber only when asked.
             probe = Probe(ctx, watch_state=how == "state")
             proc = start_child(command, domain_id, log_path)
@@ -238,6 +272,7 @@ def main(argv: list[str] | None = None) -> None:
                 cpu = (cpu_seconds(proc.pid) - cpu0) / (time.monotonic() - t0)
             finally:
                 stop_child(proc)
+                set_own_priority(0)
                 probe.commands = probe.states = None
             try:
                 latencies, arrivals, unmatched = match(run, how, probe=probe,
@@ -246,11 +281,18 @@ def main(argv: list[str] | None = None) -> None:
                 probe.destroy()
             fractions[name] = report(name, run, latencies, arrivals, unmatched, period_s, cpu)
     finally:
+        set_own_priority(0)
+        busy.__exit__(None, None, None)
         rclpy.try_shutdown(context=ctx)
         ctx.destroy()
     print(f"\nload average at the end: {load_average()}")
+    print(f"\n{'candidate':<40} {'within 1 period':>15} {'median us':>10} {'p99 us':>10} "
+          f"{'max us':>10} {'lost':>6} {'cpu %':>6}")
+    for name, r in fractions.items():
+        print(f"{name:<40} {r['within'] * 100:>13.3f} % {r['median']:>10.1f} {r['p99']:>10.1f} "
+              f"{r['max']:>10.1f} {r['lost']:>6} {r['cpu'] * 100:>6.1f}")
     print("answered within one period: " + ", ".join(
-        f"{name} {value * 100:.3f} %" for name, value in fractions.items()))
+        f"{name} {r['within'] * 100:.3f} %" for name, r in fractions.items()))
 
 
 if __name__ == "__main__":
