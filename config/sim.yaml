@@ -4,7 +4,7 @@ modrobot_sim:
   ros__parameters:
     assembly: ""                  # assembly file; empty = the installed config/assemblies/paper_babac.yaml
     rate_hz: 1000.0               # simulation and joint_states rate, Hz
-    substep_us: 100.0             # RK4 sub-step, us (FJ/m ~ 2e3 1/s makes the arm stiff)
+    substep_us: 200.0             # RK4 sub-step, us (FJ/m ~ 2e3 1/s makes the arm stiff; 200 keeps 1 kHz real time)
     command_lifetime_ms: 20.0     # a module applies a command for at most this long (plant time), ms
     safe_action: hold             # then: hold (its encoder, last command as feed-forward) | brake | limp (zero torque)
     safe_actions: ['']            # per module in bus order, overriding safe_action ('' = safe_action)

@@ -32,12 +32,19 @@ import math
 from typing import Callable, Sequence
 
 import numpy as np
+import pinocchio as pin
 
 from modrobot_ros.errors import ModelError
 from modrobot_ros.model import RobotModel
 
 #: Default integration sub-step, s (see the module docstring).
 DEFAULT_SUBSTEP = 100e-6
+#: modrobot_sim's sub-step, s: it must run in real time beside a controller on a
+#: shared 2-core machine (at 100 µs its 1 kHz cycle took 0.75 of a core, and a
+#: real-time process that saturates a core is throttled for 50 ms each second);
+#: |λ| h ≈ 0.44, RK4's error 16x the 100 µs one, still far below 1e-6
+#: (test_simulation.py::test_substep_default_and_25us_agree).
+REALTIME_SUBSTEP = 200e-6
 
 
 class SimulatedArm:
@@ -65,6 +72,8 @@ class SimulatedArm:
         self.sigma_q, self.sigma_dq, self.sigma_u = float(sigma_q), float(sigma_dq), float(sigma_u)
         self._rng = np.random.default_rng(seed)
         self._data = robot.create_data()
+        self._pin_model = robot.pin_model
+        self._friction = np.asarray(robot.friction)
         self.time = 0.0
         self.q = np.zeros(robot.nq)
         self.dq = np.zeros(robot.nq)
@@ -81,7 +90,9 @@ class SimulatedArm:
     def _ddq(self, q: np.ndarray, dq: np.ndarray, tau: np.ndarray,
              locked: np.ndarray | None = None) -> np.ndarray:
         if locked is None:
-            return self.robot.forward_dynamics(q, dq, tau, data=self._data)
+            # RobotModel.forward_dynamics without its argument checks (three per call,
+            # a quarter of the step's time): RK4 checks its result once per step.
+            return pin.aba(self._pin_model, self._data, q, dq, tau - self._friction * dq).copy()
         # Braked joints are locked (dq = ddq = 0 there): the free joints move under
         # M_ff ddq_f = (tau - C dq - g - F dq)_f, the brakes take the rest.
         free = ~locked

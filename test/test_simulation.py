@@ -30,7 +30,7 @@ from modrobot_ros.errors import ModelError  # noqa: E402
 from modrobot_ros.library import load_assembly  # noqa: E402
 from modrobot_ros.model import RobotModel  # noqa: E402
 from modrobot_ros.records import JointType  # noqa: E402
-from modrobot_ros.simulation import DEFAULT_SUBSTEP, SimulatedArm  # noqa: E402
+from modrobot_ros.simulation import DEFAULT_SUBSTEP, REALTIME_SUBSTEP, SimulatedArm  # noqa: E402
 from modrobot_ros.synthesis import synthesize  # noqa: E402
 
 BABAC = Path(__file__).resolve().parent.parent / "config" / "assemblies" / "paper_babac.yaml"
@@ -243,7 +243,8 @@ def test_zero_torque_does_not_hold_the_arm():
     assert np.max(np.abs(arm.q - q0)) > 1e-3
 
 
-def test_substep_default_and_25us_agree():
+@pytest.mark.parametrize("substep", [DEFAULT_SUBSTEP, REALTIME_SUBSTEP])
+def test_substep_default_and_25us_agree(substep):
     """The default 100 µs vs the notes' 25 µs: RK4's error scales with h⁴, so the
     25 µs run is ~256x closer to the exact solution and their difference bounds
     the default's error; the issue's bar is 1e-6 (observed ~1e-9). Initial
@@ -252,8 +253,8 @@ def test_substep_default_and_25us_agree():
     q0 = np.array([0.3, -0.5, 0.8, 1.0, 0.05])
     dq0 = np.array([1.0, -1.0, 2.0, 1.5, 0.2])
     runs = []
-    for substep in (DEFAULT_SUBSTEP, 25e-6):
-        arm = SimulatedArm(robot, q0=q0, substep=substep)
+    for h in (substep, 25e-6):
+        arm = SimulatedArm(robot, q0=q0, substep=h)
         arm.dq = dq0.copy()
         history = []
         for _ in range(300):

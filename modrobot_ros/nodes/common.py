@@ -21,6 +21,50 @@ LATCHED_QOS = QoSProfile(depth=1, reliability=ReliabilityPolicy.RELIABLE,
                          history=HistoryPolicy.KEEP_LAST)
 
 
+#: Longest single wait of :class:`SteppedEventsExecutor`, s. It also bounds how late
+#: the watchdog can be when rclpy 7.1.5's EventsExecutor misses the re-timed timer
+#: (seen once in CI: zero effort 1.0 s after the states stopped with a 0.5 s wait);
+#: while joint states arrive every spin_once returns on an event, so this costs nothing.
+EVENTS_WAIT_S = 0.05
+
+
+class SteppedEventsExecutor:
+    """rclpy's EventsExecutor, always waiting with a finite timeout.
+
+    In rclpy 7.1 (Jazzy) the EventsExecutor's ``spin()``, and its
+    ``spin_once()`` without a timeout (which ``rclpy.spin()`` calls), busy-spin
+    at 100 % CPU and run no callback at all, not even a timer's, and SIGTERM
+    does not stop them; ``spin_once(timeout_sec=...)`` works
+    (docs/PERFORMANCE.md, "Control loop (issue 5)"). This wrapper gives
+    ``rclpy.spin()`` what it calls, replacing "no timeout" by
+    :data:`EVENTS_WAIT_S`: waking up every ``EVENTS_WAIT_S`` when idle costs
+    nothing measurable.
+    """
+
+    def __init__(self) -> None:
+        from rclpy.experimental import EventsExecutor
+
+        self._executor = EventsExecutor()
+
+    @property
+    def context(self):
+        return self._executor.context
+
+    def add_node(self, node: Node) -> bool:
+        return self._executor.add_node(node)
+
+    def remove_node(self, node: Node) -> None:
+        self._executor.remove_node(node)
+
+    def spin_once(self, timeout_sec: float | None = None) -> None:
+        if timeout_sec is None or timeout_sec < 0:
+            timeout_sec = EVENTS_WAIT_S
+        self._executor.spin_once(timeout_sec=timeout_sec)
+
+    def shutdown(self, timeout_sec: float | None = None) -> bool:
+        return self._executor.shutdown(timeout_sec)
+
+
 def declare(node: Node, name: str, default: Any, description: str, *,
             read_only: bool = True) -> Any:
     """Declare one parameter with a descriptor and return its value."""

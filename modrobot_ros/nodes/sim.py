@@ -74,16 +74,21 @@ from modrobot_msgs.srv import SimCommand
 from modrobot_ros.bus.topics import ANNOUNCE_QOS, ANNOUNCE_TOPIC, REQUEST_QOS, REQUEST_TOPIC
 from modrobot_ros.can_firmware import CanModuleSet
 from modrobot_ros.errors import ModRobotError
-from modrobot_ros.nodes.common import declare, run_node, start_realtime
+from modrobot_ros.nodes.common import SteppedEventsExecutor, declare, run_node, start_realtime
 from modrobot_ros.yaml_paths import default_assembly_path
 from modrobot_ros.plant import PlantErrors
 from modrobot_ros.realtime import DEFAULT_RT_PRIORITY, GcPacer, check_priority
 from modrobot_ros.sim_bus import SimBus
-from modrobot_ros.simulation import DEFAULT_LIFETIME, DriveSafety, ModuleDrives, SafeAction
+from modrobot_ros.simulation import (DEFAULT_LIFETIME, REALTIME_SUBSTEP, DriveSafety,
+                                     ModuleDrives, SafeAction)
 
 #: joint_states: reliable, shallow; a controller may subscribe best effort.
 STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        history=HistoryPolicy.KEEP_LAST)
+#: ~/true_joint_states: a recording stream; a reliable writer keeps 1 s of samples for
+#: a recorder that falls behind (a writer history of 10 lost samples to a starved one).
+TRUE_STATE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
+                            history=HistoryPolicy.KEEP_LAST)
 #: ~/drives: every change of a module's command state, none lost.
 DRIVES_QOS = QoSProfile(depth=100, reliability=ReliabilityPolicy.RELIABLE,
                         history=HistoryPolicy.KEEP_LAST)
@@ -102,7 +107,8 @@ class SimNode(Node):
                            "assembly YAML file to simulate; empty: the installed "
                            "config/assemblies/paper_babac.yaml") or default_assembly_path()
         rate_hz = declare(self, "rate_hz", 1000.0, "simulation and joint_states rate, Hz")
-        substep_us = declare(self, "substep_us", 100.0, "RK4 integration sub-step, µs")
+        substep_us = declare(self, "substep_us", REALTIME_SUBSTEP * 1e6,
+                             "RK4 integration sub-step, µs")
         lifetime_ms = declare(self, "command_lifetime_ms", DEFAULT_LIFETIME * 1e3,
                               "each module applies a command for at most this long (plant "
                               "time), then takes its safe action, ms")
@@ -187,7 +193,7 @@ class SimNode(Node):
         self._lockstep_timeout = lockstep_timeout_ms * 1e-3
         self._start_ns = self.get_clock().now().nanoseconds
         self._steps = 0
-        self._true_pub = self.create_publisher(JointState, "~/true_joint_states", STATE_QOS)
+        self._true_pub = self.create_publisher(JointState, "~/true_joint_states", TRUE_STATE_QOS)
         self._drives_pub = self.create_publisher(DiagnosticArray, "~/drives", DRIVES_QOS)
         self.create_service(SimCommand, "~/command", self._on_sim_command)
         self.modules: CanModuleSet | None = None
@@ -273,7 +279,8 @@ class SimNode(Node):
                         KeyValue(key="hold_effort", value=repr(float(d.tau_hold[k]))),
                         KeyValue(key="plant_time", value=repr(float(d.arm.time)))]))
         msg = DiagnosticArray(status=statuses)
-        msg.header.stamp = self.get_clock().now().to_msg()
+        # Stamped like joint_states (over topics): the start plus the plant's time.
+        msg.header.stamp = Time(nanoseconds=self._start_ns + int(round(d.arm.time * 1e9))).to_msg()
         try:
             self._drives_pub.publish(msg)
         except _rclpy.RCLError:
@@ -454,7 +461,10 @@ def _header(stamp):
 
 
 def main(args=None) -> None:
-    run_node(SimNode, args, name="modrobot_sim")
+    # The EventsExecutor: the simulator's 1 kHz cycle took most of a core with the
+    # SingleThreadedExecutor, and a real-time process that saturates a core is
+    # throttled by Linux for 50 ms every second (docs/realtime.md).
+    run_node(SimNode, args, name="modrobot_sim", executor=SteppedEventsExecutor)
 
 
 if __name__ == "__main__":
