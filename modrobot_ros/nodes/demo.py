@@ -31,6 +31,7 @@ plot like the paper's Fig. 7/8) and the nodes' logs under ``DIR/logs/``.
 from __future__ import annotations
 
 import argparse
+import ctypes
 import json
 import os
 import signal
@@ -80,7 +81,8 @@ class Suite:
                 args += ["-p", f"{key}:={_param_text(value)}"]
             log = open(log_dir / f"{tag}_{node}.log", "w")
             self.logs.append(log)
-            self.procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT))
+            self.procs.append(subprocess.Popen(args, env=env, stdout=log, stderr=subprocess.STDOUT,
+                                               preexec_fn=_die_with_parent))
 
     def check_alive(self) -> None:
         for node, proc in zip(NODES, self.procs):
@@ -101,6 +103,23 @@ class Suite:
                 proc.wait()
         for log in self.logs:
             log.close()
+
+
+def _die_with_parent() -> None:
+    """In a node's child process before exec: SIGTERM when the starting process dies.
+
+    The loop nodes run at real-time priority; a demo or test that crashed must
+    not leave them running (Linux prctl PR_SET_PDEATHSIG; elsewhere a no-op).
+    """
+    try:
+        libc = ctypes.CDLL(None, use_errno=True)
+        libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+
+
+#: prctl option: the signal a child gets when its parent dies (<linux/prctl.h>).
+PR_SET_PDEATHSIG = 1
 
 
 def _param_text(value: object) -> str:
@@ -207,8 +226,8 @@ def record_motion(executor, recorder: Recorder, suite: Suite, label: str, nq: in
     """Home to q = 0, then record the motion to ``goal`` (by default Section IV's);
     False if tracking was interrupted.
 
-    The arm hung under zero torque until the controller took it, so it is homed
-    first and the motion starts from 0 as in the paper.
+    The arm is homed first (an earlier attempt may have stopped anywhere), so the
+    motion starts from rest at 0 as in the paper.
     """
     recorder.recording = False
     recorder.refs.clear()
@@ -299,8 +318,8 @@ def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Seque
         if not spin_until(executor, holding, 20.0, suite):
             msg = recorder.state.message if recorder.state is not None else "no state"
             raise RuntimeError(f"the controller did not hold the arm: {msg}")
-        # The arm hung under zero torque until the controller took it: home it to
-        # q = 0 first, so the Section IV motion starts from 0 as in the paper.
+        # The modules held the arm where it powered up (q = 0); home it to q = 0
+        # anyway, so the Section IV motion starts from rest at 0 as in the paper.
         say(f"  {label}: controller holds the arm ({recorder.state.law})")
         recorder.move_to.wait_for_service(timeout_sec=10.0)
         for attempt in range(1, MAX_ATTEMPTS + 1):
