@@ -11,6 +11,7 @@ at 2 s; errors use the simulator's true joint states.
 from __future__ import annotations
 
 import os
+import re
 import signal
 import time
 from pathlib import Path
@@ -27,9 +28,10 @@ from std_msgs.msg import Float64MultiArray
 
 from modrobot_msgs.msg import BusStatus, ControllerState, ModuleChain
 from modrobot_msgs.msg import RobotModel as RobotModelMsg
-from modrobot_msgs.srv import MoveTo, SimCommand
+from modrobot_msgs.srv import MoveTo, MoveToPose, SimCommand
 from modrobot_ros import codec, control
 from modrobot_ros.assembly import Assembly
+from modrobot_ros.controller import ControllerConfig
 from modrobot_ros.library import load_assembly
 from modrobot_ros.model import RobotModel
 from modrobot_ros.nodes.common import LATCHED_QOS
@@ -325,18 +327,48 @@ def test_corrupt_blob_gives_diagnostic_and_recovers(suite_factory) -> None:
     wait(executor, lambda: holding(probe, 5), 20.0, "the controller to hold again", suite)
 
 
-def test_stale_joint_states_give_zero_effort(suite_factory) -> None:
-    suite, probe, executor = suite_factory()
+@pytest.mark.parametrize("safe_command", ["none", "zero"])
+def test_stale_joint_states_take_the_safe_state_in_time(suite_factory, safe_command) -> None:
+    """The simulator freezes while the controller's executor is kept busy (IK for
+    unreachable poses, 40 ms each): the controller's watchdog thread still decides
+    within state_timeout_ms + 2 periods, then sends no command (default: the
+    modules hold) or zero effort (``safe_command: zero``)."""
+    suite, probe, executor = suite_factory({"controller": {"safe_command": safe_command}})
     wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
+    ik = probe.create_client(MoveToPose, "modrobot_controller/move_to_pose")
+    assert ik.wait_for_service(timeout_sec=10.0)
+    far = MoveToPose.Request(frame="flange", position_only=True, duration=1.0)
+    far.pose.position.x, far.pose.orientation.w = 5.0, 1.0  # 5 m away: unreachable
+    pending = [ik.call_async(far) for _ in range(25)]
+    wait(executor, lambda: pending[0].done(), 20.0, "the first IK answer", suite)
     sim = suite.procs[0]
     os.kill(sim.pid, signal.SIGSTOP)  # the simulator (and its joint states) freeze
     try:
         frozen = time.monotonic()
-        wait(executor, lambda: any(t > frozen and np.all(c == 0.0) and c.size == 5
-                                   for t, c in probe.commands), 5.0, "zero effort")
-        first_zero = min(t for t, c in probe.commands if t > frozen and np.all(c == 0.0))
-        # state_timeout_ms is 50 ms; allow DDS and scheduling latency on 2 cores.
-        assert first_zero - frozen < 0.5
-        wait(executor, lambda: "stale" in probe.state.message, 5.0, "a 'stale' controller state")
+        wait(executor, lambda: "stale for" in probe.state.message, 5.0,
+             "a 'stale' controller state")
+        decided = time.monotonic()
+        age_ms = float(re.search(r"stale for (\d+) ms", probe.state.message).group(1))
+        timeout_ms = ControllerConfig().state_timeout_ms
+        period_ms = 1e3 / ControllerConfig().rate_hz
+        busy = sum(not f.done() for f in pending)
+        assert busy > 0, "the IK requests ended before the freeze: the executor was idle"
+        # The message rounds the age to whole ms.
+        assert age_ms <= timeout_ms + 2 * period_ms + 0.5, probe.state.message
+        assert probe.state.state == ControllerState.IDLE
+        if safe_command == "zero":
+            wait(executor, lambda: any(t > frozen and c.size == 5 and np.all(c == 0.0)
+                                       for t, c in probe.commands), 5.0, "zero effort")
+        else:
+            # ~/state carries the effort each step commanded (the node publishes a
+            # command exactly when it is not empty): from the decision on, none.
+            wait(executor, lambda: time.monotonic() > decided + 0.3, 1.0, "0.3 s")
+            states = list(probe.states)
+            first = next(k for k, m in enumerate(states) if "stale for" in m.message)
+            assert len(states) - first > 10, "too few states after the decision"
+            assert all(len(m.effort) == 0 and m.state == ControllerState.IDLE
+                       for m in states[first:]), "a command after the stale decision"
     finally:
         os.kill(sim.pid, signal.SIGCONT)
+    wait(executor, lambda: probe.state.state == ControllerState.HOLDING, 20.0,
+         "the controller to hold again", suite)
