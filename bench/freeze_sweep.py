@@ -237,9 +237,13 @@ def freeze_once(w: Watcher, suite, d_ms: float, tol: float) -> dict:
     s_resume = w.latest_stamp()
     s_stop_guess = s_freeze  # stamps before this were published while the controller ran
     w.spin_for(AFTER_S)
-    s_end = w.latest_stamp()
     wall = time.monotonic() - t0
-    w.spin_for(0.3)  # the rest of the window's samples in flight
+    # The window in simulated time: the freeze plus AFTER_S of plant time (the probe
+    # may lag behind the simulator; wait until it has the window's last sample).
+    s_end = s_freeze + int((t1 - t0 + AFTER_S) * 1e9)
+    caught_up = w.spin_until(lambda: w.latest_stamp() >= s_end, 20.0, suite)
+    lag_s = time.monotonic() - t0 - wall
+    w.spin_for(0.1)
     # If the controller has not held within the window, watch up to 5 s more.
     w.spin_until(lambda: any(s > s_resume and st in (w.HOLDING, w.TRACKING)
                              for s, st, *_ in w.states), 5.0, suite)
@@ -261,8 +265,9 @@ def freeze_once(w: Watcher, suite, d_ms: float, tol: float) -> dict:
         "max_dev_during": float(max(during)) if during else float("nan"),
         "final_dev": float(np.max(np.abs(window[-1][1] - q_held))) if window else float("nan"),
         "samples": len(window), "other_rt_processes": others,
-        # Simulated time per wall second over the window (< 1: the simulator fell behind).
-        "sim_rate": (s_end - s_freeze) * 1e-9 / wall,
+        # Wall time the probe needed after the window for the simulator's stamps to reach
+        # its end (the simulator slower than real time, or this probe behind).
+        "catch_up_s": lag_s, "caught_up": caught_up,
         "holds": hold_at is not None,
         "holds_after_ms": (hold_at[0] - s_resume) * 1e-6 if hold_at else float("nan"),
         "rearmed_offset": float(np.max(np.abs(hold_at[1] - q_held))) if hold_at else float("nan"),
@@ -301,8 +306,8 @@ def run_case(name: str, durations, domain_id: int, log_dir: Path, tol: float,
             rows.append(row)
             print(f"  {name:>9} D={d:>5g} ms: max dev {row['max_dev']:.4f} rad "
                   f"(joint {row['worst_joint']}), holds {'yes' if row['holds'] else 'NO'}; "
-                  f"settled to {row['settle_residual']:.1e} rad before, sim rate "
-                  f"{row['sim_rate']:.2f}; controller: {row['last_message'][:60]}", flush=True)
+                  f"settled to {row['settle_residual']:.1e} rad before, catch-up "
+                  f"{row['catch_up_s']:.2f} s; controller: {row['last_message'][:60]}", flush=True)
     finally:
         w.destroy()
         suite.stop()
@@ -313,14 +318,14 @@ def run_case(name: str, durations, domain_id: int, log_dir: Path, tol: float,
 
 def print_table(rows: list[dict]) -> None:
     print("\n case       D ms  frozen ms  max dev rad  joint  during rad  end rad  holds  "
-          "after ms  re-armed rad  effort step Nm after/before  safe modules  sim rate  other rt")
+          "after ms  re-armed rad  effort step Nm after/before  safe modules  catch-up s  other rt")
     for r in rows:
         print(f" {r['case']:<9} {r['d_ms']:>5g} {r['frozen_ms']:>10.1f} {r['max_dev']:>12.5f} "
               f"{r['worst_joint']:>6} {r['max_dev_during']:>11.5f} {r['final_dev']:>8.5f} "
               f"{'yes' if r['holds'] else 'NO':>6} {r['holds_after_ms']:>9.1f} "
               f"{r['rearmed_offset']:>13.5f} {r['effort_step_after']:>12.2e}/"
               f"{r['effort_step_before']:<12.2e} {r['modules_in_safe_action']:>5} "
-              f"{r['sim_rate']:>9.2f} {r['other_rt_processes']:>9}")
+              f"{r['catch_up_s']:>9.2f} {r['other_rt_processes']:>9}")
 
 
 def main(argv: list[str] | None = None) -> None:
@@ -332,7 +337,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--settle-tol", type=float, default=2e-3,
                         help="the arm counts as held when within this of Q_HOLD for 0.3 s, rad")
     parser.add_argument("--domain-id", type=int, default=None,
-                        help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 232)")
+                        help="ROS domain id (default: MODROBOT_BENCH_DOMAIN_ID or 140 + pid %% 10)")
     parser.add_argument("--sim-param", action="append", default=[], metavar="KEY=VALUE",
                         help="extra modrobot_sim parameter (repeatable), e.g. rt_priority=0")
     parser.add_argument("--controller-param", action="append", default=[], metavar="KEY=VALUE",

@@ -73,7 +73,7 @@ EXECUTORS = ("main", "single", "multi", "events")
 #: use 1..100 (test/ros_helpers.py) and the default domain is 0; Fast DDS
 #: allows up to 232.
 DOMAINS = {"loop_latency": (150, 30), "sustained_1khz": (180, 20), "soak": (200, 20),
-           "control_step": (220, 12), "freeze_sweep": (232, 1)}
+           "control_step": (220, 12), "freeze_sweep": (140, 10)}
 
 
 def default_domain_id(bench: str) -> int:
