@@ -31,13 +31,13 @@ import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
 
 from modrobot_msgs.msg import ControllerState
 from modrobot_msgs.srv import MoveTo
+from modrobot_ros.nodes.common import SteppedEventsExecutor
 from modrobot_ros.nodes.demo import Suite
 from ros_helpers import domain_id_for
 
@@ -84,8 +84,9 @@ class Probe(Node):
         self.move_to = self.create_client(MoveTo, "modrobot_controller/move_to")
 
     def _on_truth(self, msg: JointState) -> None:
+        # Kept as the message's arrays (cheap); window() makes numpy arrays of them.
         stamp = msg.header.stamp.sec + msg.header.stamp.nanosec * 1e-9
-        self.truth.append((stamp, np.array(msg.position), np.array(msg.effort)))
+        self.truth.append((stamp, msg.position, msg.effort))
 
     def now(self) -> float:
         """ROS time, s: the clock the simulator's stamps start from."""
@@ -110,7 +111,10 @@ class Stack:
         self.ctx = rclpy.context.Context()
         rclpy.init(context=self.ctx, domain_id=domain)
         self.probe = Probe(self.ctx)
-        self.executor = SingleThreadedExecutor(context=self.ctx)
+        # Events in arrival order: rclpy's SingleThreadedExecutor serves the first
+        # ready subscription first, so a backlog of 1 kHz true states starved the
+        # controller's state (seen: no state for 60 s while the arm was fine).
+        self.executor = SteppedEventsExecutor(context=self.ctx)
         self.executor.add_node(self.probe)
         self.restarts = 0
 
@@ -134,7 +138,12 @@ class Stack:
             if predicate():
                 return
             self.executor.spin_once(timeout_sec=0.02)
-        assert predicate(), f"timed out after {timeout} s waiting for {what}; see {self.log_dir}"
+        s = self.probe.state
+        last = (f"last controller state {s.state} {s.message!r}, reference time "
+                f"{s.reference_time:.3f}, received {time.monotonic() - self.probe.state_time:.2f} s "
+                f"ago" if s is not None else "no controller state")
+        assert predicate(), (f"timed out after {timeout} s waiting for {what} ({last}); see "
+                             f"{self.log_dir}")
 
     def holding(self) -> bool:
         s = self.probe.state
@@ -157,19 +166,19 @@ class Stack:
         """Move to ``goal``, wait until the reference ended and the arm settled; its q."""
         self.wait(self.holding_or_tracking, 60.0, "the controller to hold the arm")
         for attempt in range(3):
-            t_call = time.monotonic()
+            called_at = stamp_of(self.probe.state)
             self.move_to(goal)
-            seen = []
 
             def ended() -> bool:
-                s = self.probe.state
-                if self.probe.state_time < t_call:
+                # States of the new reference started at or after the call (its stamp
+                # minus its reference time); the probe may have missed any of them.
+                st = self.probe.state
+                if stamp_of(st) <= called_at:
                     return False
-                if s.state == ControllerState.TRACKING and s.reference_time < 1.0:
-                    seen.append(True)
-                # Done 0.5 s after the reference's end; or interrupted by a stall.
-                return bool(seen) and (s.state != ControllerState.TRACKING
-                                       or s.reference_time > 1.5)
+                if st.state != ControllerState.TRACKING:
+                    return True  # interrupted by a stall: the controller held
+                new = stamp_of(st) - st.reference_time >= called_at - 0.002
+                return new and st.reference_time > 1.5
 
             self.wait(ended, 30.0, "the motion to end")
             if self.probe.state.state == ControllerState.TRACKING:
@@ -235,6 +244,11 @@ def stack(request, tmp_path_factory):
         busy.kill()
         busy.wait()
         s.close()
+
+
+def stamp_of(state: ControllerState) -> float:
+    """A controller state's stamp (the joint state it used), s."""
+    return state.header.stamp.sec + state.header.stamp.nanosec * 1e-9
 
 
 def hold_positions_since(stack: Stack, t0: float) -> np.ndarray | None:

@@ -173,6 +173,7 @@ def test_move_to_pose_reaches_the_pose_on_the_simulated_arm(tmp_path, request) -
     from modrobot_msgs.srv import MoveToPose
     from test_suite_e2e import Probe, call, holding, wait
 
+    from modrobot_ros.nodes.common import SteppedEventsExecutor
     from modrobot_ros.nodes.demo import Suite
     from ros_helpers import domain_id_for
 
@@ -182,7 +183,9 @@ def test_move_to_pose_reaches_the_pose_on_the_simulated_arm(tmp_path, request) -
     suite = Suite(domain, tmp_path, "pose", {"controller": {"control_law": "computed_torque"}})
     probe = Probe(ctx)
     client = probe.create_client(MoveToPose, "modrobot_controller/move_to_pose")
-    executor = SingleThreadedExecutor(context=ctx)
+    # Arrival order: the SingleThreadedExecutor serves the first ready subscription
+    # first, and a backlog of 1 kHz streams starved the others (docs/realtime.md).
+    executor = SteppedEventsExecutor(context=ctx)
     executor.add_node(probe)
     try:
         wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)

@@ -20,7 +20,6 @@ import numpy as np
 import pytest
 import rclpy
 from diagnostic_msgs.msg import DiagnosticArray, DiagnosticStatus
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -34,7 +33,7 @@ from modrobot_ros.assembly import Assembly
 from modrobot_ros.controller import ControllerConfig
 from modrobot_ros.library import load_assembly
 from modrobot_ros.model import RobotModel
-from modrobot_ros.nodes.common import LATCHED_QOS
+from modrobot_ros.nodes.common import LATCHED_QOS, SteppedEventsExecutor
 from modrobot_ros.nodes.conversions import model_from_msg
 from modrobot_ros.nodes.demo import Suite
 from modrobot_ros.synthesis import synthesize
@@ -80,6 +79,9 @@ class Probe(Node):
         self.create_subscription(DiagnosticArray, "/diagnostics",
                                  lambda m: self.diagnostics.extend(m.status), 10)
         self.move_to = self.create_client(MoveTo, "modrobot_controller/move_to")
+        # Created with the node: the EventsExecutor serves the entities a node had when
+        # it was added.
+        self.move_to_pose = self.create_client(MoveToPose, "modrobot_controller/move_to_pose")
         self.sim_command = self.create_client(SimCommand, "modrobot_sim/command")
 
     def _on_state(self, msg: ControllerState) -> None:
@@ -102,7 +104,9 @@ def suite_factory(request, tmp_path: Path):
         rclpy.init(context=ctx, domain_id=domain)
         suite = Suite(domain, tmp_path, "e2e", params or {})
         probe = Probe(ctx)
-        executor = SingleThreadedExecutor(context=ctx)
+        # Arrival order: the SingleThreadedExecutor serves the first ready subscription
+        # first, and a backlog of 1 kHz streams starved the others (docs/realtime.md).
+        executor = SteppedEventsExecutor(context=ctx)
         executor.add_node(probe)
         started.append((ctx, suite, probe, executor))
         return suite, probe, executor
@@ -330,29 +334,46 @@ def test_corrupt_blob_gives_diagnostic_and_recovers(suite_factory) -> None:
 @pytest.mark.parametrize("safe_command", ["none", "zero"])
 def test_stale_joint_states_take_the_safe_state_in_time(suite_factory, safe_command) -> None:
     """The simulator freezes while the controller's executor is kept busy (IK for
-    unreachable poses, 40 ms each): the controller's watchdog thread still decides
+    unreachable poses, about 40 ms each): the controller's watchdog thread still decides
     within state_timeout_ms + 2 periods, then sends no command (default: the
     modules hold) or zero effort (``safe_command: zero``)."""
     suite, probe, executor = suite_factory({"controller": {"safe_command": safe_command}})
     wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
-    ik = probe.create_client(MoveToPose, "modrobot_controller/move_to_pose")
+    ik = probe.move_to_pose
     assert ik.wait_for_service(timeout_sec=10.0)
     far = MoveToPose.Request(frame="flange", position_only=True, duration=1.0)
     far.pose.position.x, far.pose.orientation.w = 5.0, 1.0  # 5 m away: unreachable
-    pending = [ik.call_async(far) for _ in range(25)]
-    wait(executor, lambda: pending[0].done(), 20.0, "the first IK answer", suite)
+    # Eight at a time, refilled as they are answered: a service keeps the last 10
+    # requests (the default QoS), so the oldest of more would be dropped.
+    pending = [ik.call_async(far) for _ in range(8)]
+    answered: list[float] = []
+
+    def refill() -> None:
+        for k, f in enumerate(pending):
+            if f.done():
+                answered.append(time.monotonic())
+                pending[k] = ik.call_async(far)
+
+    def refilled(predicate):
+        def check() -> bool:
+            refill()
+            return predicate()
+        return check
+
+    wait(executor, refilled(lambda: bool(answered)), 20.0, "the first IK answer", suite)
     sim = suite.procs[0]
     os.kill(sim.pid, signal.SIGSTOP)  # the simulator (and its joint states) freeze
     try:
         frozen = time.monotonic()
-        wait(executor, lambda: "stale for" in probe.state.message, 5.0,
+        seen_before = len(probe.states)
+        wait(executor, refilled(lambda: "stale for" in probe.state.message), 5.0,
              "a 'stale' controller state")
         decided = time.monotonic()
         age_ms = float(re.search(r"stale for (\d+) ms", probe.state.message).group(1))
         timeout_ms = ControllerConfig().state_timeout_ms
         period_ms = 1e3 / ControllerConfig().rate_hz
-        busy = sum(not f.done() for f in pending)
-        assert busy > 0, "the IK requests ended before the freeze: the executor was idle"
+        during = [t for t in answered if frozen <= t <= decided]
+        assert during, "no IK request was answered meanwhile: the executor was idle"
         # The message rounds the age to whole ms.
         assert age_ms <= timeout_ms + 2 * period_ms + 0.5, probe.state.message
         assert probe.state.state == ControllerState.IDLE
@@ -364,7 +385,8 @@ def test_stale_joint_states_take_the_safe_state_in_time(suite_factory, safe_comm
             # command exactly when it is not empty): from the decision on, none.
             wait(executor, lambda: time.monotonic() > decided + 0.3, 1.0, "0.3 s")
             states = list(probe.states)
-            first = next(k for k, m in enumerate(states) if "stale for" in m.message)
+            first = next(k for k, m in enumerate(states)
+                         if k >= seen_before and "stale for" in m.message)
             assert len(states) - first > 10, "too few states after the decision"
             assert all(len(m.effort) == 0 and m.state == ControllerState.IDLE
                        for m in states[first:]), "a command after the stale decision"

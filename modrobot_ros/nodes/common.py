@@ -41,10 +41,10 @@ class SteppedEventsExecutor:
     nothing measurable.
     """
 
-    def __init__(self) -> None:
+    def __init__(self, *, context=None) -> None:
         from rclpy.experimental import EventsExecutor
 
-        self._executor = EventsExecutor()
+        self._executor = EventsExecutor(context=context)
 
     @property
     def context(self):

@@ -44,7 +44,6 @@ from typing import Sequence
 import numpy as np
 import rclpy
 from rclpy.context import Context
-from rclpy.executors import SingleThreadedExecutor
 from rclpy.node import Node
 from rclpy.qos import HistoryPolicy, QoSProfile, ReliabilityPolicy
 from sensor_msgs.msg import JointState
@@ -55,7 +54,7 @@ from modrobot_msgs.srv import MoveTo
 from modrobot_ros import control, experiments
 from modrobot_ros.experiments import Run
 from modrobot_ros.model import RobotModel
-from modrobot_ros.nodes.common import LATCHED_QOS
+from modrobot_ros.nodes.common import LATCHED_QOS, SteppedEventsExecutor
 from modrobot_ros.report import comparison_notes, format_table, plot_runs
 
 RECORD_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
@@ -294,7 +293,9 @@ def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Seque
     rclpy.init(context=ctx, domain_id=domain_id)
     suite = Suite(domain_id, log_dir, tag, params)
     recorder = Recorder(ctx)
-    executor = SingleThreadedExecutor(context=ctx)
+    # Arrival order: the SingleThreadedExecutor serves the first ready subscription
+    # first, and a backlog of 1 kHz streams starved the others (docs/realtime.md).
+    executor = SteppedEventsExecutor(context=ctx)
     executor.add_node(recorder)
     try:
         t0 = time.monotonic()

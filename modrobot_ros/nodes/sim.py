@@ -383,6 +383,17 @@ class SimNode(Node):
         self._step()
 
     def _step(self) -> None:
+        try:
+            self._step_and_publish()
+        except KeyboardInterrupt:
+            # Ctrl-C inside the step: rclpy's handler has shut the context down, and
+            # the spin loop ends; not an error of the step (it logged FATAL before).
+            return
+        except _rclpy.RCLError:
+            if self.context.ok():
+                raise
+
+    def _step_and_publish(self) -> None:
         self._due_since = None
         self._answered = False
         self._advance()
