@@ -9,3 +9,5 @@ modrobot_can_bridge:
     lockstep: true                # SYNC waits for the previous feedback and (if commanded) its answer
     lockstep_timeout_ms: 20.0     # longest wait of a SYNC past its due time, ms
     command_timeout_ms: 50.0      # lockstep waits for answers only within this of the last command, ms
+    rt_priority: 50               # SCHED_FIFO priority of the SYNC cycle, 0: normal scheduling (docs/realtime.md)
+    lock_memory: true             # mlockall when rt_priority > 0

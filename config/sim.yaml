@@ -10,7 +10,7 @@ modrobot_sim:
     safe_actions: ['']            # per module in bus order, overriding safe_action ('' = safe_action)
     hold_kp: 200.0                # stiffness of a module's hold, N m/rad or N/m
     hold_kd: 3.0                  # damping of a module's hold, N m s/rad or N s/m
-    rt_priority: 50               # SCHED_FIFO priority of the simulation cycle, 0: normal scheduling
+    rt_priority: 0                # SCHED_FIFO priority of the simulation cycle, 0: normal scheduling (docs/realtime.md)
     lock_memory: true             # mlockall when rt_priority > 0
     sigma_q: 0.0                  # measurement noise on q, rad or m (the paper: 0.03)
     sigma_dq: 0.0                 # measurement noise on dq, rad/s or m/s (the paper: 0.03)

@@ -27,11 +27,13 @@ other systems the steps report that they are not available.
 
 from __future__ import annotations
 
+import contextlib
 import ctypes
 import ctypes.util
 import gc
 import os
 from dataclasses import dataclass, field
+from typing import Iterator
 
 #: mlockall flags (Linux, <sys/mman.h>).
 MCL_CURRENT = 1
@@ -223,3 +225,28 @@ def set_fifo_priority_off() -> None:
 def current_policy(tid: int = 0) -> tuple[int, int]:
     """``(policy, priority)`` of a thread (0: the calling one)."""
     return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority
+
+
+#: SCHED_FIFO priority of a recorder (the demo's, a test's probe): below the loop's, above
+#: normal load, so that a Python process can keep up with 1 kHz streams on a busy machine.
+RECORDER_PRIORITY = 20
+
+
+@contextlib.contextmanager
+def recorder_priority(priority: int = RECORDER_PRIORITY) -> Iterator[str]:
+    """Run this process at SCHED_FIFO ``priority`` for the block, then normal again.
+
+    For a process that only observes the loop (it blocks between messages). Threads
+    created inside the block inherit the priority; all go back to normal scheduling
+    at the end.
+
+    :return: (as the context value) a warning if the OS refused, else ''.
+    """
+    done, warning = set_fifo_priority(check_priority(priority))
+    if warning and done:
+        set_fifo_priority_off()
+    try:
+        yield warning
+    finally:
+        if not warning:
+            set_fifo_priority_off()

@@ -38,7 +38,8 @@ from sensor_msgs.msg import JointState
 from modrobot_msgs.msg import ControllerState
 from modrobot_msgs.srv import MoveTo
 from modrobot_ros.nodes.common import SteppedEventsExecutor
-from modrobot_ros.nodes.demo import Suite
+from modrobot_ros.nodes.demo import Suite, _die_with_parent
+from modrobot_ros.realtime import recorder_priority
 from ros_helpers import domain_id_for
 
 pytestmark = pytest.mark.timeout(900)
@@ -125,6 +126,14 @@ class Stack:
     @property
     def sim(self) -> subprocess.Popen:
         return self.suite.procs[0]
+
+    def freeze(self, process: subprocess.Popen, seconds: float) -> None:
+        """SIGSTOP ``process`` for ``seconds`` (recording meanwhile), then SIGCONT."""
+        os.kill(process.pid, signal.SIGSTOP)
+        try:
+            self.spin_for(seconds)
+        finally:
+            os.kill(process.pid, signal.SIGCONT)
 
     def spin_for(self, seconds: float) -> None:
         """Spin (recording) for ``seconds``: the fault's duration, not a wait for a condition."""
@@ -220,7 +229,7 @@ class Stack:
         self.suite.logs.append(log)
         self.suite.procs[3] = subprocess.Popen(
             [sys.executable, "-m", "modrobot_ros.nodes.controller"], env=env, stdout=log,
-            stderr=subprocess.STDOUT)
+            stderr=subprocess.STDOUT, preexec_fn=_die_with_parent)
 
     def close(self) -> None:
         self.executor.remove_node(self.probe)
@@ -236,14 +245,15 @@ def stack(request, tmp_path_factory):
     busy = subprocess.Popen([sys.executable, "-c",
                              "import time\nend = time.monotonic() + 900\n"
                              "while time.monotonic() < end: pass"])
-    s = Stack(domain_id_for(request.node.nodeid), tmp_path_factory.mktemp("fault"))
-    try:
-        s.wait(s.holding, 90.0, "the controller to hold the discovered arm")
-        yield s
-    finally:
-        busy.kill()
-        busy.wait()
-        s.close()
+    with recorder_priority():
+        s = Stack(domain_id_for(request.node.nodeid), tmp_path_factory.mktemp("fault"))
+        try:
+            s.wait(s.holding, 90.0, "the controller to hold the discovered arm")
+            yield s
+        finally:
+            busy.kill()
+            busy.wait()
+            s.close()
 
 
 def stamp_of(state: ControllerState) -> float:
@@ -285,11 +295,7 @@ def recover_and_track(stack: Stack) -> None:
 def test_controller_frozen_while_holding(stack, freeze_ms):
     q_held = stack.hold_at(Q_HOLD)
     t0 = stack.fault_start()
-    os.kill(stack.controller.pid, signal.SIGSTOP)
-    try:
-        stack.spin_for(freeze_ms * 1e-3)
-    finally:
-        os.kill(stack.controller.pid, signal.SIGCONT)
+    stack.freeze(stack.controller, freeze_ms * 1e-3)
     q, applied = stack.window(t0, freeze_ms * 1e-3 + 1.0)
     deviation = np.abs(q - q_held).max()
     assert deviation <= MAX_DEVIATION, (
@@ -305,11 +311,7 @@ def test_controller_frozen_while_tracking(stack):
     stack.wait(lambda: stack.probe.state.state == ControllerState.TRACKING
                and 0.3 < stack.probe.state.reference_time < 0.9, 20.0, "mid-motion")
     t0 = stack.fault_start()
-    os.kill(stack.controller.pid, signal.SIGSTOP)
-    try:
-        stack.spin_for(0.15)
-    finally:
-        os.kill(stack.controller.pid, signal.SIGCONT)
+    stack.freeze(stack.controller, 0.15)
     stack.wait(lambda: hold_positions_since(stack, t0) is not None, 10.0,
                "the modules' hold positions on modrobot_sim/drives")
     q_held = hold_positions_since(stack, t0)
@@ -340,11 +342,7 @@ def test_simulator_frozen(stack):
     q_held = stack.hold_at(Q_HOLD)
     t0 = stack.fault_start()
     t_wall = time.monotonic()
-    os.kill(stack.sim.pid, signal.SIGSTOP)
-    try:
-        stack.spin_for(0.3)
-    finally:
-        os.kill(stack.sim.pid, signal.SIGCONT)
+    stack.freeze(stack.sim, 0.3)
     # The simulator's clock stood still meanwhile: 1 s of its time after the fault.
     q, _ = stack.window(t0, 1.0)
     # The controller saw the states stop, and took its safe state.

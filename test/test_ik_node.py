@@ -27,6 +27,7 @@ from rclpy.executors import SingleThreadedExecutor
 
 from reference_model import ReferenceArm
 from ros_helpers import ModelNodeHarness, call_service
+from test_suite_e2e import suite_factory  # noqa: F401 (the fixture)
 
 from modrobot_msgs.srv import SolveIK
 from modrobot_ros import codec
@@ -167,66 +168,47 @@ Q_GOAL = np.array([0.2, 0.4, 0.6, 0.8, 0.1])
 
 
 @pytest.mark.timeout(180)
-def test_move_to_pose_reaches_the_pose_on_the_simulated_arm(tmp_path, request) -> None:
+def test_move_to_pose_reaches_the_pose_on_the_simulated_arm(suite_factory) -> None:  # noqa: F811
     """The whole suite as processes; the simulator in lockstep (its default)."""
     from modrobot_msgs.msg import ControllerState
     from modrobot_msgs.srv import MoveToPose
-    from test_suite_e2e import Probe, call, holding, wait
+    from test_suite_e2e import call, holding, wait
 
-    from modrobot_ros.nodes.common import SteppedEventsExecutor
-    from modrobot_ros.nodes.demo import Suite
-    from ros_helpers import domain_id_for
+    suite, probe, executor = suite_factory({"controller": {"control_law": "computed_torque"}})
+    client = probe.move_to_pose
+    wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
+    ref = ReferenceArm(quantized_assembly())
+    goal = ref.flange(Q_GOAL)
+    # Refusals first: out of reach, and a pose that is not one.
+    far = call(executor, client, MoveToPose.Request(
+        pose=_pose((3.0, 0.0, 0.5), (0, 0, 0, 1)), position_only=True, duration=1.0))
+    assert not far.success and "no joint goal for that pose" in far.message, far.message
+    bad = call(executor, client, MoveToPose.Request(
+        pose=_pose((0.2, 0.0, 0.5), (0, 0, 0, 2)), duration=1.0))
+    assert not bad.success and "has norm 2" in bad.message, bad.message
 
-    domain = domain_id_for(request.node.nodeid)
-    ctx = rclpy.context.Context()
-    rclpy.init(context=ctx, domain_id=domain)
-    suite = Suite(domain, tmp_path, "pose", {"controller": {"control_law": "computed_torque"}})
-    probe = Probe(ctx)
-    client = probe.create_client(MoveToPose, "modrobot_controller/move_to_pose")
-    # Arrival order: the SingleThreadedExecutor serves the first ready subscription
-    # first, and a backlog of 1 kHz streams starved the others (docs/realtime.md).
-    executor = SteppedEventsExecutor(context=ctx)
-    executor.add_node(probe)
-    try:
-        wait(executor, lambda: holding(probe, 5), 60.0, "the controller to hold the arm", suite)
-        ref = ReferenceArm(quantized_assembly())
-        goal = ref.flange(Q_GOAL)
-        # Refusals first: out of reach, and a pose that is not one.
-        far = call(executor, client, MoveToPose.Request(
-            pose=_pose((3.0, 0.0, 0.5), (0, 0, 0, 1)), position_only=True, duration=1.0))
-        assert not far.success and "no joint goal for that pose" in far.message, far.message
-        bad = call(executor, client, MoveToPose.Request(
-            pose=_pose((0.2, 0.0, 0.5), (0, 0, 0, 2)), duration=1.0))
-        assert not bad.success and "has norm 2" in bad.message, bad.message
-
-        response = call(executor, client, MoveToPose.Request(pose=pose_from_matrix(goal),
-                                                             duration=1.0))
-        assert response.success, response.message
-        q_goal = np.array(response.positions)
-        # The IK solution itself, by the reference FK (tolerance 1e-6 m of the goal options).
-        reached = ref.flange(q_goal)
-        assert np.linalg.norm(reached[:3, 3] - goal[:3, 3]) < 2e-6
-        assert rotation_angle(reached[:3, :3], goal[:3, :3]) < 2e-5
-        probe.states.clear()
-        wait(executor, lambda: any(
-            s.state == ControllerState.TRACKING and s.reference_time >= 2.0
-            and np.allclose(s.q_ref, q_goal, atol=1e-12) for s in probe.states), 60.0,
-            "2 s of tracking the IK goal", suite)
-        last = probe.states[-1]
-        stamp = last.header.stamp.sec * 10**9 + last.header.stamp.nanosec
-        wait(executor, lambda: max(probe.truth, default=0) >= stamp, 30.0, "the true states",
-             suite)
-        # Where the simulated arm really is (noise-free state), 1 s after the motion:
-        # computed torque settles below 1e-3 rad (the issue's bound at 2 s), which
-        # moves a flange ~1 m out by about 1e-3 m.
-        q_true = probe.truth[max(probe.truth)]
-        actual = ref.flange(q_true)
-        assert np.max(np.abs(q_true - q_goal)) < 1e-3
-        assert np.linalg.norm(actual[:3, 3] - goal[:3, 3]) < 2e-3
-        assert rotation_angle(actual[:3, :3], goal[:3, :3]) < 2e-3
-    finally:
-        executor.remove_node(probe)
-        probe.destroy_node()
-        executor.shutdown()
-        suite.stop()
-        rclpy.try_shutdown(context=ctx)
+    response = call(executor, client, MoveToPose.Request(pose=pose_from_matrix(goal),
+                                                         duration=1.0))
+    assert response.success, response.message
+    q_goal = np.array(response.positions)
+    # The IK solution itself, by the reference FK (tolerance 1e-6 m of the goal options).
+    reached = ref.flange(q_goal)
+    assert np.linalg.norm(reached[:3, 3] - goal[:3, 3]) < 2e-6
+    assert rotation_angle(reached[:3, :3], goal[:3, :3]) < 2e-5
+    probe.states.clear()
+    wait(executor, lambda: any(
+        s.state == ControllerState.TRACKING and s.reference_time >= 2.0
+        and np.allclose(s.q_ref, q_goal, atol=1e-12) for s in probe.states), 60.0,
+        "2 s of tracking the IK goal", suite)
+    last = probe.states[-1]
+    stamp = last.header.stamp.sec * 10**9 + last.header.stamp.nanosec
+    wait(executor, lambda: max(probe.truth, default=0) >= stamp, 30.0, "the true states",
+         suite)
+    # Where the simulated arm really is (noise-free state), 1 s after the motion:
+    # computed torque settles below 1e-3 rad (the issue's bound at 2 s), which
+    # moves a flange ~1 m out by about 1e-3 m.
+    q_true = probe.truth[max(probe.truth)]
+    actual = ref.flange(q_true)
+    assert np.max(np.abs(q_true - q_goal)) < 1e-3
+    assert np.linalg.norm(actual[:3, 3] - goal[:3, 3]) < 2e-3
+    assert rotation_angle(actual[:3, :3], goal[:3, :3]) < 2e-3

@@ -36,6 +36,7 @@ from modrobot_ros.model import RobotModel
 from modrobot_ros.nodes.common import LATCHED_QOS, SteppedEventsExecutor
 from modrobot_ros.nodes.conversions import model_from_msg
 from modrobot_ros.nodes.demo import Suite
+from modrobot_ros.realtime import recorder_priority
 from modrobot_ros.synthesis import synthesize
 from reference_model import ReferenceArm
 from ros_helpers import domain_id_for
@@ -98,6 +99,11 @@ def suite_factory(request, tmp_path: Path):
     """Start the suite on this test's domain; yields (start(params) -> (probe, executor))."""
     domain = domain_id_for(request.node.nodeid)
     started = []
+    # The probe records three 1 kHz streams; with one core busy a normal-priority Python
+    # process falls seconds behind them (docs/realtime.md), so it runs below the nodes'
+    # real-time priority and above the load.
+    priority = recorder_priority()
+    priority.__enter__()
 
     def start(params: dict | None = None):
         ctx = rclpy.context.Context()
@@ -111,13 +117,16 @@ def suite_factory(request, tmp_path: Path):
         started.append((ctx, suite, probe, executor))
         return suite, probe, executor
 
-    yield start
-    for ctx, suite, probe, executor in started:
-        executor.remove_node(probe)
-        probe.destroy_node()
-        executor.shutdown()
-        suite.stop()
-        rclpy.try_shutdown(context=ctx)
+    try:
+        yield start
+    finally:
+        for ctx, suite, probe, executor in started:
+            executor.remove_node(probe)
+            probe.destroy_node()
+            executor.shutdown()
+            suite.stop()
+            rclpy.try_shutdown(context=ctx)
+        priority.__exit__(None, None, None)
 
 
 def wait(executor, predicate, timeout: float, what: str, suite: Suite | None = None) -> None:

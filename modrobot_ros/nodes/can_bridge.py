@@ -49,7 +49,8 @@ from modrobot_msgs.msg import ModuleChain
 from modrobot_ros.can_runtime import BridgeConfig, CycleSample, RuntimeChain, RuntimeMaster, \
     RuntimeStats, bus_load
 from modrobot_ros.errors import BusError, ModRobotError, ValidationError
-from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node
+from modrobot_ros.nodes.common import LATCHED_QOS, declare, run_node, start_realtime
+from modrobot_ros.realtime import DEFAULT_RT_PRIORITY, GcPacer, check_priority
 
 #: joint_states: as modrobot_sim's (reliable, shallow; a controller may subscribe best effort).
 STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
@@ -90,6 +91,14 @@ class CanBridgeNode(Node):
                                            "lockstep waits for answers only while the last "
                                            "command is younger than this, ms"),
             )
+            self.rt_priority = check_priority(declare(
+                self, "rt_priority", DEFAULT_RT_PRIORITY,
+                "SCHED_FIFO priority of the SYNC cycle's process, 0: normal scheduling "
+                "(docs/realtime.md)"))
+            self.lock_memory = bool(declare(self, "lock_memory", True,
+                                            "lock the process's memory (mlockall) when "
+                                            "rt_priority > 0"))
+            self._gc = GcPacer()
             # Validate once, failing at start-up with the parameter's name.
             self.config = BridgeConfig(**values)
             self._state_pub = self.create_publisher(JointState, "joint_states", STATE_QOS)
@@ -100,6 +109,9 @@ class CanBridgeNode(Node):
         except ValidationError as err:
             self.destroy_node()
             raise ValidationError(f"parameter {err}") from err
+        except ValueError as err:  # rt_priority out of range
+            self.destroy_node()
+            raise ValueError(f"parameter {err}") from err
         except ModRobotError:
             self.destroy_node()
             raise
@@ -113,6 +125,11 @@ class CanBridgeNode(Node):
             f"CAN runtime on {c.can_interface} {c.can_channel} at {c.can_bitrate} bit/s, "
             f"{c.rate_hz:g} Hz, {'lockstep' if c.lockstep else 'free-running'}; waiting for a "
             f"chain on modrobot/chain")
+
+    def start_realtime(self) -> None:
+        """The process-wide real-time settings (``main()`` calls this); the SYNC thread
+        exists by then and gets the priority too."""
+        start_realtime(self, self.rt_priority, self.lock_memory, self._gc)
 
     # --- inputs ----------------------------------------------------------------
     def _on_chain(self, msg: ModuleChain) -> None:
@@ -162,6 +179,7 @@ class CanBridgeNode(Node):
             # Ctrl-C shuts the context down before destroy_node() stops the master.
             if self.context.ok():
                 raise
+        self._gc.cycle()  # the paced collection, right after the cycle's output
 
     def _report(self) -> None:
         now, before = self.master.snapshot(), self._reported

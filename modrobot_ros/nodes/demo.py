@@ -55,6 +55,7 @@ from modrobot_ros import control, experiments
 from modrobot_ros.experiments import Run
 from modrobot_ros.model import RobotModel
 from modrobot_ros.nodes.common import LATCHED_QOS, SteppedEventsExecutor
+from modrobot_ros.realtime import recorder_priority
 from modrobot_ros.report import comparison_notes, format_table, plot_runs
 
 RECORD_QOS = QoSProfile(depth=5000, reliability=ReliabilityPolicy.RELIABLE,
@@ -105,14 +106,20 @@ class Suite:
 
 
 def _die_with_parent() -> None:
-    """In a node's child process before exec: SIGTERM when the starting process dies.
+    """In a node's child process before exec: SIGTERM when the starting process dies,
+    and normal scheduling (each node sets its own priority).
 
     The loop nodes run at real-time priority; a demo or test that crashed must
-    not leave them running (Linux prctl PR_SET_PDEATHSIG; elsewhere a no-op).
+    not leave them running (Linux prctl PR_SET_PDEATHSIG; elsewhere a no-op). A
+    child inherits its parent's policy, and the recorder runs at SCHED_FIFO.
     """
     try:
         libc = ctypes.CDLL(None, use_errno=True)
         libc.prctl(PR_SET_PDEATHSIG, signal.SIGTERM)
+    except (OSError, AttributeError):
+        pass
+    try:
+        os.sched_setscheduler(0, os.SCHED_OTHER, os.sched_param(0))
     except (OSError, AttributeError):
         pass
 
@@ -289,6 +296,16 @@ def ros_run(label: str, law: str, *, noise: bool, kp: Sequence[float], kd: Seque
     }
     if assembly is not None:
         params["sim"]["assembly"] = assembly
+    with recorder_priority() as refused:
+        if refused:
+            say(f"  {label}: recording at normal priority ({refused.split(':')[0]}); on a busy "
+                f"machine the recorder may fall behind")
+        return _ros_run(label, law, params, domain_id, log_dir, tag, goal, noise)
+
+
+def _ros_run(label: str, law: str, params: dict, domain_id: int, log_dir: Path, tag: str,
+             goal: Sequence[float], noise: bool) -> Run:
+    """:func:`ros_run` once the recorder's priority is set."""
     ctx = Context()
     rclpy.init(context=ctx, domain_id=domain_id)
     suite = Suite(domain_id, log_dir, tag, params)

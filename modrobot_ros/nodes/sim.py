@@ -77,7 +77,7 @@ from modrobot_ros.errors import ModRobotError
 from modrobot_ros.nodes.common import SteppedEventsExecutor, declare, run_node, start_realtime
 from modrobot_ros.yaml_paths import default_assembly_path
 from modrobot_ros.plant import PlantErrors
-from modrobot_ros.realtime import DEFAULT_RT_PRIORITY, GcPacer, check_priority
+from modrobot_ros.realtime import GcPacer, check_priority
 from modrobot_ros.sim_bus import SimBus
 from modrobot_ros.simulation import (DEFAULT_LIFETIME, REALTIME_SUBSTEP, DriveSafety,
                                      ModuleDrives, SafeAction)
@@ -85,6 +85,11 @@ from modrobot_ros.simulation import (DEFAULT_LIFETIME, REALTIME_SUBSTEP, DriveSa
 #: joint_states: reliable, shallow; a controller may subscribe best effort.
 STATE_QOS = QoSProfile(depth=10, reliability=ReliabilityPolicy.RELIABLE,
                        history=HistoryPolicy.KEEP_LAST)
+#: The simulator's default priority: normal scheduling. It stands in for the modules'
+#: hardware, and its 1 kHz physics takes 0.6-0.9 of a core: at SCHED_FIFO that met
+#: Linux's real-time throttling (950 ms of each second per CPU) and stopped it for 50 ms
+#: every second (docs/realtime.md). The controller keeps its priority.
+SIM_RT_PRIORITY = 0
 #: ~/true_joint_states: a recording stream; a reliable writer keeps 1 s of samples for
 #: a recorder that falls behind (a writer history of 10 lost samples to a starved one).
 TRUE_STATE_QOS = QoSProfile(depth=1000, reliability=ReliabilityPolicy.RELIABLE,
@@ -123,9 +128,9 @@ class SimNode(Node):
                           "stiffness of a module's hold, N m/rad or N/m")
         hold_kd = declare(self, "hold_kd", DriveSafety.hold_kd,
                           "damping of a module's hold, N m s/rad or N s/m")
-        rt_priority = declare(self, "rt_priority", DEFAULT_RT_PRIORITY,
+        rt_priority = declare(self, "rt_priority", SIM_RT_PRIORITY,
                               "SCHED_FIFO priority of the simulation cycle's process, 0: "
-                              "normal scheduling (docs/realtime.md)")
+                              "normal scheduling (the default: docs/realtime.md)")
         lock_memory = declare(self, "lock_memory", True,
                               "lock the process's memory (mlockall) when rt_priority > 0")
         sigma_q = declare(self, "sigma_q", 0.0, "std of measurement noise on q, rad or m")
