@@ -222,6 +222,15 @@ def set_fifo_priority_off() -> None:
             continue
 
 
+def set_thread_priority(tid: int, priority: int) -> bool:
+    """One thread (kernel id ``tid``) to SCHED_FIFO ``priority``; False if refused."""
+    try:
+        os.sched_setscheduler(tid, os.SCHED_FIFO, os.sched_param(min(priority, MAX_PRIORITY)))
+    except (OSError, AttributeError):
+        return False
+    return True
+
+
 def current_policy(tid: int = 0) -> tuple[int, int]:
     """``(policy, priority)`` of a thread (0: the calling one)."""
     return os.sched_getscheduler(tid), os.sched_getparam(tid).sched_priority

@@ -340,6 +340,10 @@ def test_corrupt_blob_gives_diagnostic_and_recovers(suite_factory) -> None:
     wait(executor, lambda: holding(probe, 5), 20.0, "the controller to hold again", suite)
 
 
+def _stale_age_ms(state: ControllerState) -> float:
+    return float(re.search(r"stale for (\d+) ms", state.message).group(1))
+
+
 @pytest.mark.parametrize("safe_command", ["none", "zero"])
 def test_stale_joint_states_take_the_safe_state_in_time(suite_factory, safe_command) -> None:
     """The simulator freezes while the controller's executor is kept busy (IK for
@@ -378,11 +382,14 @@ def test_stale_joint_states_take_the_safe_state_in_time(suite_factory, safe_comm
         wait(executor, refilled(lambda: "stale for" in probe.state.message), 5.0,
              "a 'stale' controller state")
         decided = time.monotonic()
-        age_ms = float(re.search(r"stale for (\d+) ms", probe.state.message).group(1))
+        age_ms = _stale_age_ms(probe.state)
         timeout_ms = ControllerConfig().state_timeout_ms
         period_ms = 1e3 / ControllerConfig().rate_hz
-        during = [t for t in answered if frozen <= t <= decided]
-        assert during, "no IK request was answered meanwhile: the executor was idle"
+        # Answers come every ~40 ms: the executor was serving IK around the decision.
+        wait(executor, refilled(lambda: any(t > decided + 0.1 for t in answered)), 10.0,
+             "IK answers after the decision", suite)
+        around = [t for t in answered if decided - 0.3 <= t <= decided + 0.3]
+        assert len(around) >= 2, "the executor was not busy with IK around the decision"
         # The message rounds the age to whole ms.
         assert age_ms <= timeout_ms + 2 * period_ms + 0.5, probe.state.message
         assert probe.state.state == ControllerState.IDLE
@@ -392,13 +399,26 @@ def test_stale_joint_states_take_the_safe_state_in_time(suite_factory, safe_comm
         else:
             # ~/state carries the effort each step commanded (the node publishes a
             # command exactly when it is not empty): from the decision on, none.
-            wait(executor, lambda: time.monotonic() > decided + 0.3, 1.0, "0.3 s")
+            # IK calls of 40 ms can make the controller see states stale by themselves,
+            # and a state queued before the freeze may still be served after such a
+            # decision: the last entry into the stale state is the freeze's.
+            def entries_into_stale() -> list[int]:
+                states = probe.states
+                return [k for k in range(max(seen_before, 1), len(states))
+                        if "stale for" in states[k].message
+                        and "stale for" not in states[k - 1].message]
+
+            wait(executor, lambda: entries_into_stale() and len(probe.states)
+                 - entries_into_stale()[-1] > 200, 10.0, "200 states after the decision")
             states = list(probe.states)
-            first = next(k for k, m in enumerate(states)
-                         if k >= seen_before and "stale for" in m.message)
-            assert len(states) - first > 10, "too few states after the decision"
+            entries = entries_into_stale()
+            assert entries, "no entry into the stale state after the freeze"
+            for k in entries:  # every decision within the bound
+                assert _stale_age_ms(states[k]) <= timeout_ms + 2 * period_ms + 0.5, \
+                    states[k].message
+            last = entries[-1]
             assert all(len(m.effort) == 0 and m.state == ControllerState.IDLE
-                       for m in states[first:]), "a command after the stale decision"
+                       for m in states[last:]), "a command after the stale decision"
     finally:
         os.kill(sim.pid, signal.SIGCONT)
     wait(executor, lambda: probe.state.state == ControllerState.HOLDING, 20.0,

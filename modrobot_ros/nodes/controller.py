@@ -81,7 +81,7 @@ from modrobot_ros.model import RobotModel
 from modrobot_ros.nodes.common import (LATCHED_QOS, SteppedEventsExecutor, declare, run_node,
                                       start_realtime)
 from modrobot_ros.nodes.conversions import model_from_msg
-from modrobot_ros.realtime import GcPacer
+from modrobot_ros.realtime import GcPacer, set_thread_priority
 from modrobot_ros.trajectory import TrajectoryPoint
 
 #: joint_states: only the newest state matters, a late one is useless.
@@ -99,6 +99,9 @@ LOG_REPEAT_S = 1.0
 #: long the watchdog thread can wait for the GIL behind a busy executor
 #: (CPython's default is 5 ms, which alone would exceed the 2-period budget).
 SWITCH_INTERVAL_S = 0.0002
+#: How far past a state's deadline the watchdog wakes, s (the staleness test is "older
+#: than", so waking exactly at the deadline would find the state just fresh).
+WATCHDOG_MARGIN_S = 0.0002
 
 
 def _seconds(stamp) -> float:
@@ -348,14 +351,20 @@ class ControllerNode(Node):
     def _watch(self) -> None:
         """The watchdog thread: the safe state for missing or stale joint states.
 
-        Runs every period on the monotonic clock, beside the executor: it acts
-        when the latest state is older than ``state_timeout_ms`` (or there is
-        none), and from then on every period, until states come again.
+        Beside the executor, on the monotonic clock: it wakes at the moment the
+        latest state would turn stale (received + ``state_timeout_ms``, just past
+        it) or at the next period, whichever is first, and acts when the state is
+        stale (or there is none); from then on every period, until states come
+        again. With ``rt_priority`` it runs one priority above the executor.
         """
         period = self.config.dt
         next_t = time.monotonic()
         while not self._stop.is_set():
             next_t += period
+            received = self._received
+            if received is not None:
+                # Just past the deadline of the latest state, if that comes first.
+                next_t = min(next_t, received + self._timeout_s + WATCHDOG_MARGIN_S)
             delay = next_t - time.monotonic()
             if delay > 0:
                 if self._stop.wait(delay):
@@ -439,6 +448,9 @@ class ControllerNode(Node):
         """The process-wide real-time settings (``main()`` calls this; a node made
         in another program's process, e.g. a test's, leaves that process alone)."""
         start_realtime(self, self.config.rt_priority, self.config.lock_memory, self._gc)
+        if self.config.rt_priority and self._watchdog is not None:
+            # One above the executor, so that its wake-up preempts a busy executor.
+            set_thread_priority(self._watchdog.native_id, self.config.rt_priority + 1)
 
     def destroy_node(self) -> None:
         self._stop.set()
