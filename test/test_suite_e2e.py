@@ -279,6 +279,29 @@ def test_computed_torque_tracks_section_iv(suite_factory) -> None:
     assert e[np.argmin(np.abs(t - 2.0))] < 1e-3
 
 
+def test_computed_torque_through_ros_on_a_plant_that_differs_from_the_blobs(suite_factory
+                                                                           ) -> None:
+    """Plant != model through ROS (docs/plant.md): the simulator's arm has seeded errors
+    (±5 % mass, 2 mm, 0.02 rad) against the blobs the controller synthesises from. The
+    tracking through the four processes (lockstep) is the library loop's on the same
+    plant: the same sampled loop, so a wiring error (the controller seeing the plant,
+    or the errors not reaching the arm) shows."""
+    from test_plant import closed_loop  # noqa: PLC0415 - the library run of the same plant
+
+    suite, probe, executor = suite_factory({"sim": {"plant_error_seed": 0},
+                                            "controller": {"control_law": "computed_torque"}})
+    t, e = track_section_iv(suite, probe, executor)
+    _, _, t_lib, err_lib = closed_loop(0, ControllerConfig())
+    e_lib = np.linalg.norm(err_lib, axis=1)
+    ros_max, lib_max = e[t <= 1.0].max(), e_lib[t_lib <= 1.0].max()
+    ros_end, lib_end = e[np.argmin(np.abs(t - 2.0))], e_lib[-1]
+    print(f"CT through ROS on the seed-0 plant: max {ros_max:.4f} (library {lib_max:.4f}), "
+          f"at 2 s {ros_end:.2e} (library {lib_end:.2e})")
+    assert lib_end > 1e-3  # the errors reached the plant (exact plant: 2.5e-8 at 2 s)
+    assert abs(ros_max - lib_max) < 0.1 * lib_max
+    assert abs(ros_end - lib_end) < 0.2 * lib_end
+
+
 def test_pd_gravity_with_stable_gains_converges(suite_factory) -> None:
     robot = RobotModel(synthesize(load_assembly(PAPER)))
     kp = np.full(5, 250.0)
