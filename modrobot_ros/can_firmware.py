@@ -146,8 +146,10 @@ class ModuleFirmware:
         self.joint_state = (0.0, 0.0, 0.0)
         self.effort_command = 0.0
         self.effort_time = -float("inf")
-        #: EFFORT frames accepted so far (the module set hands out each new one once).
+        #: EFFORT frames accepted so far, and how many of them the module set has handed
+        #: out (:meth:`CanModuleSet.new_efforts`).
         self.effort_count = 0
+        self.effort_handed_out = 0
         self.on_effort: Callable[[float], None] | None = None
         self._fingerprints: dict[bytes, int] = {}
 
@@ -515,7 +517,6 @@ class CanModuleSet:
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
         self.firmwares: list[ModuleFirmware] = []
-        self._handed_out: dict[int, int] = {}  # id(firmware) -> effort_count handed out
         self._wired: tuple[list[int], list[int]] | None = None
         self._base_line = SimulatedEnableLine(base=True)
         self.error: BusError | None = None
@@ -765,10 +766,9 @@ class CanModuleSet:
         out = []
         with self._lock:
             for i, fw in enumerate(self.firmwares):
-                if fw.effort_count != self._handed_out.get(id(fw)):
-                    self._handed_out[id(fw)] = fw.effort_count
-                    if fw.effort_count:
-                        out.append((i, fw.effort_command))
+                if fw.effort_count != fw.effort_handed_out:
+                    fw.effort_handed_out = fw.effort_count
+                    out.append((i, fw.effort_command))
         return out
 
     def node_ids(self) -> list[int | None]:

@@ -204,7 +204,7 @@ class DriveSafety:
         try:
             object.__setattr__(self, "action", SafeAction(self.action))
         except ValueError as err:
-            raise ModelError(f"safe action (={self.action!r}) must be one of "
+            raise ModelError(f"safe_action (={self.action!r}) must be one of "
                              f"{', '.join(a.value for a in SafeAction)}") from err
         for name in ("lifetime_s", "hold_kp", "hold_kd"):
             value = getattr(self, name)

@@ -102,8 +102,6 @@ def suite_factory(request, tmp_path: Path):
     # The probe records three 1 kHz streams; with one core busy a normal-priority Python
     # process falls seconds behind them (docs/realtime.md), so it runs below the nodes'
     # real-time priority and above the load.
-    priority = recorder_priority()
-    priority.__enter__()
 
     def start(params: dict | None = None):
         ctx = rclpy.context.Context()
@@ -117,16 +115,16 @@ def suite_factory(request, tmp_path: Path):
         started.append((ctx, suite, probe, executor))
         return suite, probe, executor
 
-    try:
-        yield start
-    finally:
-        for ctx, suite, probe, executor in started:
-            executor.remove_node(probe)
-            probe.destroy_node()
-            executor.shutdown()
-            suite.stop()
-            rclpy.try_shutdown(context=ctx)
-        priority.__exit__(None, None, None)
+    with recorder_priority():
+        try:
+            yield start
+        finally:
+            for ctx, suite, probe, executor in started:
+                executor.remove_node(probe)
+                probe.destroy_node()
+                executor.shutdown()
+                suite.stop()
+                rclpy.try_shutdown(context=ctx)
 
 
 def wait(executor, predicate, timeout: float, what: str, suite: Suite | None = None) -> None:

@@ -174,16 +174,18 @@ class SimNode(Node):
         self.bus = bus
         self.rt_priority = check_priority(rt_priority)
         self.lock_memory = bool(lock_memory)
-        names = [safe_action] + [a for a in safe_actions if a]
         try:
+            # DriveSafety names the field: lifetime_s, hold_kp, hold_kd, or the action.
             self._safety = DriveSafety(lifetime_s=lifetime_ms * 1e-3, action=safe_action,
                                        hold_kp=hold_kp, hold_kd=hold_kd)
-            self._safe_actions = [SafeAction(a) if a else None for a in safe_actions]
-        except ValueError as err:
-            raise ValueError(f"parameter safe_action/safe_actions (={names}): {err}; use "
-                             f"{', '.join(a.value for a in SafeAction)}") from err
         except ModRobotError as err:
             raise ValueError(f"parameter {err}") from err
+        allowed = [a.value for a in SafeAction]
+        bad = [a for a in safe_actions if a and a not in allowed]
+        if bad:
+            raise ValueError(f"parameter safe_actions (={list(safe_actions)}): {bad[0]!r} is not "
+                             f"one of {', '.join(allowed)} (or '' for safe_action)")
+        self._safe_actions = [SafeAction(a) if a else None for a in safe_actions]
         self.sim = SimBus.from_file(assembly, substep=substep_us * 1e-6, sigma_q=sigma_q,
                                     sigma_dq=sigma_dq, sigma_u=sigma_u, seed=seed,
                                     plant=PlantErrors(seed=plant_seed, mass_error=plant_mass,
