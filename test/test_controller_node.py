@@ -331,7 +331,7 @@ def test_stale_joint_states_give_zero_effort_when_asked(start):
 def test_the_watchdog_decides_in_time_while_the_executor_is_busy(start, busy_s):
     """The safe-state decision is the watchdog thread's, not an executor callback's:
     with the executor stuck in a long callback (here 0.3 s of pure Python, as a long
-    IK call would be) it still comes within state_timeout_ms + 2 periods."""
+    IK call would be) it still comes, long before the callback ends."""
     timeout_ms = ControllerConfig().state_timeout_ms
     h = start(state_timeout_ms=timeout_ms)
     h.wait_state(State.HOLDING, message="holding")
@@ -356,9 +356,12 @@ def test_the_watchdog_decides_in_time_while_the_executor_is_busy(start, busy_s):
 
     h.wait(lambda: bool(stale()), "the watchdog's IDLE state", timeout=5.0)
     first = stale()[0]
-    period_ms = 1e3 / ControllerConfig().rate_hz
-    # The message rounds the age to whole ms.
-    assert _stale_age_ms(first) <= timeout_ms + 2 * period_ms + 0.5, first.message
+    # The decision came while the executor was still stuck in the callback (an executor
+    # timer could only act after it). The bound of state_timeout_ms + 2 periods needs the
+    # real-time priority main() gives the process; an in-process node in the test's
+    # normal-priority process has none, so that bound is asserted on the real processes
+    # (test_suite_e2e.py::test_stale_joint_states_take_the_safe_state_in_time).
+    assert timeout_ms <= _stale_age_ms(first) < busy_s * 1e3 - timeout_ms, first.message
 
 
 SAFE_COMMAND = pytest.mark.parametrize("safe_command", ["none", "zero"])
