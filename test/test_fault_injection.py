@@ -332,7 +332,8 @@ def test_controller_killed_and_restarted(stack):
     stack.probe.state = None
     stack.restart_controller()
     stack.wait(stack.holding, 60.0, "the new controller to hold the arm")
-    q, _ = stack.window(t0, stack.probe.now() - t0)
+    # Up to the joint state the new controller answered last: the simulator's clock.
+    q, _ = stack.window(t0, stamp_of(stack.probe.state) - t0)
     deviation = np.abs(q - q_held).max()
     assert deviation <= MAX_DEVIATION, f"the arm moved {deviation:.4f} rad meanwhile"
     recover_and_track(stack)
